@@ -1,0 +1,286 @@
+"""The ONLY place where validated config becomes arrays: RunConfig -> Problem, Gains, State.
+
+Config objects never reach compute (DESIGN §4.6). Anything the schema could not check (family
+parameter names, friction shapes, trajectory completeness) is checked here and reported as a
+``ConfigError`` naming the key path.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import ConfigError, RunConfig
+from .coupling import coupling_gains, topology_pattern
+from .integrate import choose_substeps
+from .metrics import Thresholds
+from .trajectory import Constant, PelicanBenchmark, Sinusoids
+from .types import Disturbance, Friction, Gains, Problem, State, Team
+
+__all__ = ["Built", "build", "build_robot_team", "initial_state", "stiffness_estimate",
+           "FRICTION_KEYS"]
+
+FRICTION_KEYS = ("B_v", "B_f1", "w1", "B_f2", "w2")
+
+
+class Built(NamedTuple):
+    """Everything a run needs, as pytrees plus static settings."""
+
+    problem: Problem
+    gains: Gains
+    y0: State
+    thresholds: Thresholds
+    controller: str
+    dt: float
+    n_steps: int
+    substeps: int
+    substeps_auto: bool
+    record_every: int
+    rho: float              # fastest closed-loop rate estimate [1/s]
+    p: int
+    n: int
+    dtype: Any
+
+
+def _dtype(cfg: RunConfig):
+    return jnp.float64 if cfg.simulation.precision == "float64" else jnp.float32
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _per_robot(value, p, key):
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return [float(arr)] * p
+    if arr.shape != (p,):
+        raise ConfigError(f"{key}: expected a number or a list of {p} (one per robot), got shape "
+                          f"{arr.shape}")
+    return [float(a) for a in arr]
+
+
+def _family(name):
+    from .robots import ROBOT_FAMILIES
+    return ROBOT_FAMILIES[name]
+
+
+def _default_friction(name):
+    from . import robots
+    fn = getattr(robots, "default_friction", None)
+    return fn(name) if fn is not None else None
+
+
+def _robots(family, p, params, dtype, key):
+    make = _family(family)
+    params = params or {}
+    per = {k: _per_robot(v, p, f"{key}.{k}") for k, v in params.items()}
+    out = []
+    for i in range(p):
+        try:
+            out.append(make(dtype=dtype, **{k: v[i] for k, v in per.items()}))
+        except (KeyError, TypeError) as exc:
+            bad = exc.args[0] if exc.args else exc
+            raise ConfigError(f"{key}: {bad} (robot family {family!r})") from None
+    return out
+
+
+def _friction(spec, p, n, dtype, key):
+    z = np.zeros((p, n))
+    vals = {k: z for k in FRICTION_KEYS}
+    for k, v in (spec or {}).items():
+        if k not in FRICTION_KEYS:
+            import difflib
+            hint = difflib.get_close_matches(k, FRICTION_KEYS, n=1)
+            raise ConfigError(f"unknown key {key}.{k}" + (f" (did you mean {hint[0]}?)" if hint else ""))
+        arr = np.asarray(v, dtype=float)
+        try:
+            vals[k] = np.broadcast_to(arr, (p, n)).copy()
+        except ValueError:
+            raise ConfigError(f"{key}.{k}: expected a number, a list of {n} or {p} lists of {n}, "
+                              f"got shape {arr.shape}") from None
+    if np.any(vals["B_v"] < 0):
+        raise ConfigError(f"{key}.B_v: viscous friction must be >= 0")
+    if np.any(vals["w1"] < 0) or np.any(vals["w2"] < 0):
+        raise ConfigError(f"{key}.w1/w2: tanh slopes must be >= 0")
+    return Friction(**{k: jnp.asarray(v, dtype=dtype) for k, v in vals.items()})
+
+
+def build_robot_team(cfg: RunConfig, dtype=jnp.float64):
+    """(plant Team, model Team, exact_model flag, n)."""
+    rc, p = cfg.robots, cfg.robots.count
+    plant_robots = _robots(rc.family, p, rc.params, dtype, "robots.params")
+    n = int(plant_robots[0].n)
+    fr_spec = rc.friction if rc.friction is not None else _default_friction(rc.family)
+    plant_fr = _friction(fr_spec, p, n, dtype, "robots.friction")
+    plant = Team(robot=_stack(plant_robots), friction=plant_fr)
+    mc = cfg.model
+    exact = mc.mass_scale == 1.0 and mc.friction_scale == 1.0 and mc.params is None
+    if exact:
+        return plant, plant, True, n
+    if mc.params is not None:
+        merged = dict(rc.params or {})
+        merged.update(mc.params)
+        model_robots = _robots(rc.family, p, merged, dtype, "model.params")
+    else:
+        model_robots = plant_robots
+    if mc.mass_scale != 1.0:
+        model_robots = [r.scaled(mc.mass_scale) for r in model_robots]
+    model_fr = jax.tree_util.tree_map(lambda a: a, plant_fr)
+    s = mc.friction_scale
+    model_fr = Friction(B_v=plant_fr.B_v * s, B_f1=plant_fr.B_f1 * s, w1=plant_fr.w1,
+                        B_f2=plant_fr.B_f2 * s, w2=plant_fr.w2)
+    return plant, Team(robot=_stack(model_robots), friction=model_fr), False, n
+
+
+def _vec(value, n, key, dtype, default=None):
+    if value is None:
+        if default is None:
+            raise ConfigError(f"{key}: required for this trajectory kind")
+        value = default
+    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.broadcast_to(arr, (n,) + arr.shape[1:] if arr.ndim > 1 else (n,))
+    except ValueError:
+        raise ConfigError(f"{key}: expected {n} values (one per joint), got shape {arr.shape}") from None
+    return jnp.asarray(arr, dtype=dtype)
+
+
+def build_trajectory(cfg: RunConfig, n: int, dtype):
+    tc = cfg.trajectory
+    if tc.kind == "pelican_benchmark":
+        d = PelicanBenchmark.default() if n == 2 else None
+        dflt = (lambda f: None if d is None else np.asarray(getattr(d, f)))
+        return PelicanBenchmark(b=_vec(tc.b, n, "trajectory.b", dtype, dflt("b")),
+                                c=_vec(tc.c, n, "trajectory.c", dtype, dflt("c")),
+                                omega=_vec(tc.omega, n, "trajectory.omega", dtype, dflt("omega")),
+                                a=_vec(tc.a, n, "trajectory.a", dtype, dflt("a")))
+    if tc.kind == "sinusoids":
+        amp = np.asarray(tc.amp if tc.amp is not None else 0.0, dtype=float)
+        if tc.amp is None or tc.freq is None:
+            raise ConfigError("trajectory: kind sinusoids needs amp and freq")
+        amp = np.atleast_2d(np.asarray(tc.amp, float))
+        freq = np.atleast_2d(np.asarray(tc.freq, float))
+        phase = np.atleast_2d(np.asarray(tc.phase if tc.phase is not None else 0.0, float))
+        try:
+            amp, freq, phase = np.broadcast_arrays(amp, freq, phase)
+            amp = np.broadcast_to(amp, (n, amp.shape[-1]))
+            freq = np.broadcast_to(freq, amp.shape)
+            phase = np.broadcast_to(phase, amp.shape)
+        except ValueError:
+            raise ConfigError(f"trajectory.amp/freq/phase: expected shape ({n}, m), got "
+                              f"{np.shape(tc.amp)}, {np.shape(tc.freq)}, {np.shape(tc.phase)}") from None
+        return Sinusoids(offset=_vec(tc.offset, n, "trajectory.offset", dtype, 0.0),
+                         amp=jnp.asarray(amp, dtype), freq=jnp.asarray(freq, dtype),
+                         phase=jnp.asarray(phase, dtype))
+    return Constant(q=_vec(tc.offset, n, "trajectory.offset", dtype, 0.0))
+
+
+def _pn(value, p, n, key, dtype):
+    arr = np.asarray(value, dtype=float)
+    try:
+        return jnp.asarray(np.broadcast_to(arr, (p, n)), dtype=dtype)
+    except ValueError:
+        raise ConfigError(f"{key}: expected shape ({p}, {n}), got {arr.shape}") from None
+
+
+def build_gains(cfg: RunConfig, p: int, n: int, dtype) -> Gains:
+    gc, cc = cfg.gains, cfg.coupling
+    if cc.topology == "master_slave" and not 0 <= cc.master < p:
+        raise ConfigError(f"coupling.master: {cc.master} is not a robot index (0..{p - 1})")
+    try:
+        pattern = topology_pattern(cc.topology, p, master=cc.master, matrix=cc.matrix)
+    except ValueError as exc:
+        raise ConfigError(f"coupling: {exc}") from None
+    if pattern.ndim == 3 and pattern.shape[2] != n:
+        raise ConfigError(f"coupling.matrix: expected shape ({p}, {p}) or ({p}, {p}, {n}), got "
+                          f"{pattern.shape}")
+    K = coupling_gains(jnp.asarray(pattern, dtype), jnp.asarray(gc.coupling, dtype), n)
+    return Gains(K_p=jnp.asarray(_per_robot(gc.K_p, p, "gains.K_p"), dtype),
+                 K_d=jnp.asarray(_per_robot(gc.K_d, p, "gains.K_d"), dtype),
+                 mu1=jnp.asarray(gc.mu1, dtype), mu2=jnp.asarray(gc.mu2, dtype), K=K,
+                 friction_comp=jnp.asarray(1.0 if gc.friction_compensation else 0.0, dtype))
+
+
+def initial_state(trajectory, e0, e_dot0, observer: str, q_tilde0=None, z0=None) -> State:
+    """State from errors relative to q_d(0): q = q_d(0) + e0, q_dot = q_dot_d(0) + e_dot0.
+    observer: 'measured' (q_hat = q, v_hat = 0: the realistic start), 'exact' (v_hat = q_dot),
+    'explicit' (q_hat = q - q_tilde0, v_hat = q_dot - z0)."""
+    q_d, q_dot_d, _ = trajectory.evaluate(jnp.zeros((), e0.dtype))
+    q = q_d + e0
+    q_dot = q_dot_d + e_dot0
+    if observer == "measured":
+        return State(q=q, q_dot=q_dot, q_hat=q, v_hat=jnp.zeros_like(q))
+    if observer == "exact":
+        return State(q=q, q_dot=q_dot, q_hat=q, v_hat=q_dot)
+    return State(q=q, q_dot=q_dot, q_hat=q - q_tilde0, v_hat=q_dot - z0)
+
+
+def stiffness_estimate(problem: Problem, gains: Gains, y0: State, T: float, controller: str,
+                       samples: int = 8) -> float:
+    """Fastest closed-loop rate rho [1/s]: the max spectral radius of the closed-loop Jacobian
+    at the initial state and at ``samples`` points on the desired trajectory (observer exact),
+    and the friction stiffness rho(M^-1 diag(L_f)) with L_f = B_v + |B_f1| w1 + |B_f2| w2
+    (tanh friction is steepest at zero speed, which a sampled Jacobian can miss)."""
+    from .control import team_terms
+    from .robots.friction import friction_lipschitz
+    from .simulate import closed_loop_rate
+
+    rate = jax.jit(closed_loop_rate, static_argnames=("controller",))
+    rhos = [float(rate(problem, gains, y0, jnp.zeros((), y0.q.dtype), controller=controller))]
+    for t in np.linspace(0.0, T, samples):
+        tt = jnp.asarray(t, y0.q.dtype)
+        q_d, q_dot_d, _ = problem.trajectory.evaluate(tt)
+        p = y0.q.shape[0]
+        q = jnp.broadcast_to(q_d, y0.q.shape)
+        qd = jnp.broadcast_to(q_dot_d, y0.q.shape)
+        y = State(q=q, q_dot=qd, q_hat=q, v_hat=qd)
+        rhos.append(float(rate(problem, gains, y, tt, controller=controller)))
+    # Friction: spectral radius of M^-1 diag(L_f) (the q_dot-Jacobian of the plant at zero
+    # speed, where tanh is steepest), at the initial configuration and along q_d.
+    L_f = np.asarray(friction_lipschitz(problem.plant.friction))            # (p, n)
+    if np.any(L_f > 0):
+        qs = [y0.q] + [jnp.broadcast_to(problem.trajectory.evaluate(jnp.asarray(t, y0.q.dtype))[0],
+                                        y0.q.shape) for t in np.linspace(0.0, T, samples)]
+        for q in qs:
+            M = np.asarray(team_terms(problem.plant, q).M)
+            for i in range(M.shape[0]):
+                lam = np.linalg.eigvals(np.linalg.solve(M[i], np.diag(L_f[i])))
+                rhos.append(float(np.max(np.abs(lam))))
+    finite = [r for r in rhos if math.isfinite(r)]
+    return max(finite) if finite else math.inf
+
+
+def build(cfg: RunConfig) -> Built:
+    dtype = _dtype(cfg)
+    plant, model, exact, n = build_robot_team(cfg, dtype)
+    p = cfg.robots.count
+    traj = build_trajectory(cfg, n, dtype)
+    dc = cfg.disturbance
+    dist = Disturbance(d0=_pn(dc.d0, p, n, "disturbance.d0", dtype),
+                       amp=_pn(dc.amp, p, n, "disturbance.amp", dtype),
+                       omega=_pn(dc.omega, p, n, "disturbance.omega", dtype),
+                       phase=_pn(dc.phase, p, n, "disturbance.phase", dtype))
+    problem = Problem(plant=plant, model=model, trajectory=traj, disturbance=dist,
+                      exact_model=exact)
+    gains = build_gains(cfg, p, n, dtype)
+    ic = cfg.initial
+    y0 = initial_state(traj, _pn(ic.e0, p, n, "initial.e0", dtype),
+                       _pn(ic.e_dot0, p, n, "initial.e_dot0", dtype), ic.observer,
+                       _pn(ic.q_tilde0, p, n, "initial.q_tilde0", dtype),
+                       _pn(ic.z0, p, n, "initial.z0", dtype))
+    sc = cfg.simulation
+    n_steps = int(round(sc.T / sc.dt))
+    record_every = min(sc.record_every, n_steps)
+    record_every = math.gcd(n_steps, record_every)  # n_steps must be a multiple (documented)
+    rho = stiffness_estimate(problem, gains, y0, sc.T, cfg.controller.type)
+    auto = sc.substeps == "auto"
+    substeps = choose_substeps(sc.dt, rho) if auto else int(sc.substeps)
+    thr = Thresholds(tol_abs=cfg.verdict.tol_abs, tol_rel=cfg.verdict.tol_rel,
+                     window=cfg.verdict.window, cap=sc.blowup_cap)
+    return Built(problem=problem, gains=gains, y0=y0, thresholds=thr,
+                 controller=cfg.controller.type, dt=sc.dt, n_steps=n_steps, substeps=substeps,
+                 substeps_auto=auto, record_every=record_every, rho=rho, p=p, n=n, dtype=dtype)

@@ -1,0 +1,122 @@
+"""Command line: `jaxsync run|bounds ...`. Argument parsing, precision, exit codes; no maths.
+
+Exit codes (RELIABILITY §3): 0 ok; 1 internal bug (traceback); 2 bad input (one line, no
+traceback unless --debug); 3 I/O error (unwritable output, disk full).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_IO = 0, 1, 2, 3
+
+
+class CliError(Exception):
+    def __init__(self, message, code=EXIT_INPUT):
+        super().__init__(message)
+        self.code = code
+
+
+def _setup_jax():
+    """Precision and the persistent compilation cache, before any computation. The library
+    itself never flips these (DESIGN §4.10)."""
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    cache = os.environ.get("JAXSYNC_CACHE_DIR", str(Path.home() / ".cache" / "jaxsync" / "xla"))
+    try:
+        Path(cache).mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except OSError:
+        pass  # a cache is an optimisation; never fail a run for it
+
+
+def _probe_writable(out: Path):
+    """Pre-flight: fail with exit 3 before any compile if the output folder is unwritable."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".jaxsync_probe"
+        with open(probe, "wb") as fh:
+            fh.write(b"ok")
+        probe.unlink()
+    except OSError as exc:
+        raise CliError(f"cannot write to output folder {out}: {exc.strerror or exc}", EXIT_IO)
+
+
+def cmd_run(args) -> int:
+    from .config import dump_yaml, load_run_config
+    cfg = load_run_config(args.config, args.overrides)
+    out = Path(args.out) if args.out else Path("runs") / cfg.name
+    if (out / "summary.json").exists() and not args.overwrite:
+        raise CliError(f"output folder {out} already holds a finished run; pass --overwrite to "
+                       f"replace it or -o to choose another folder")
+    _probe_writable(out)
+    _setup_jax()
+    from .runner import run_to_folder
+    s = run_to_folder(cfg, out, dump_yaml(cfg), figure=not args.no_figure)
+    integ = s["integration"]
+    print(f"{cfg.name}: {s['verdict']}  (status {s['status']})")
+    for k, v in s["errors"].items():
+        print(f"  {k}: final {v['final']:.3e} rad, peak {v['peak']:.3e} rad")
+    print(f"  decay rate of ||s_c||: {s['decay_rate_s_c']} 1/s;  peak torque: "
+          + ", ".join(f"{k} {v:.3g} N m" for k, v in s["peak_torque"].items()))
+    print(f"  RK4: dt {integ['dt']:g} s x {integ['substeps']} substeps, h*rho = {integ['h_rho']:.3g}"
+          + ("" if integ["step_ok"] else f"  WARNING: {integ['warning']}"))
+    print(f"  wrote {out}/ (resolved_config.yaml, trajectory.npz, summary.json, figure.png/pdf)")
+    return EXIT_OK
+
+
+def cmd_bounds(args) -> int:
+    from .config import load_run_config
+    cfg = load_run_config(args.config, args.overrides)
+    _setup_jax()
+    from .bounds_cli import bounds_for_config
+    return bounds_for_config(cfg, variant=args.variant, json_path=args.json, eta0=args.eta0)
+
+
+def make_parser():
+    ap = argparse.ArgumentParser(prog="jaxsync", description=__doc__.splitlines()[0])
+    ap.add_argument("--debug", action="store_true", help="show tracebacks for bad input")
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="simulate one configuration and write trajectory, summary, figure")
+    r.add_argument("config")
+    r.add_argument("overrides", nargs="*", help="a.b=value overrides (validated like the file)")
+    r.add_argument("-o", "--out", help="output folder (default runs/<name>)")
+    r.add_argument("--overwrite", action="store_true", help="replace a finished run in the folder")
+    r.add_argument("--no-figure", action="store_true")
+    r.set_defaults(func=cmd_run)
+    b = sub.add_parser("bounds", help="Theorem 3 constants and gain bounds for a configuration")
+    b.add_argument("config")
+    b.add_argument("overrides", nargs="*")
+    b.add_argument("--variant", choices=("printed", "corrected", "sign_safe"), default="printed")
+    b.add_argument("--eta0", type=float, default=0.02, help="fixed eta0 for the printed mu2* (default 0.02)")
+    b.add_argument("--json", metavar="FILE", help="also write the report as JSON")
+    b.set_defaults(func=cmd_bounds)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = make_parser()
+    args = ap.parse_args(argv)
+    from .config import ConfigError
+    try:
+        return args.func(args)
+    except (ConfigError, CliError) as exc:
+        if args.debug:
+            raise
+        print(f"jaxsync: error: {exc}", file=sys.stderr)
+        return getattr(exc, "code", EXIT_INPUT)
+    except OSError as exc:
+        if args.debug:
+            raise
+        print(f"jaxsync: I/O error: {exc}", file=sys.stderr)
+        return EXIT_IO
+    except KeyboardInterrupt:
+        print("jaxsync: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

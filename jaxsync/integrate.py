@@ -1,0 +1,49 @@
+"""Fixed-step RK4 (classical, 4th order) for pytree states, and the step-size rule.
+
+RK4's stability region reaches |h lambda| ~ 2.785 on the real axis and ~ 2.828 on the imaginary
+axis; its ACCURACY regime, where a bounded run can be trusted, is taken as h rho <= 0.5 with rho
+the spectral radius of the closed-loop linearisation (RELIABILITY §0 item 3, rule v2).
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["RK4_A", "RK4_B", "RK4_C", "rk4_step", "ACCURACY_LIMIT", "STABILITY_LIMIT",
+           "choose_substeps"]
+
+#: Butcher tableau of the classical RK4 (tests check sum(b) = 1 and A 1 = c).
+RK4_A = ((0.0, 0.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0), (0.0, 0.5, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0))
+RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+RK4_C = (0.0, 0.5, 0.5, 1.0)
+
+#: h rho above which a run is outside RK4's accuracy regime (confirmation needed, rule v2).
+ACCURACY_LIMIT = 0.5
+#: h rho above which RK4 is unstable on the real axis (|R(z)| = 1 at z = -2.785).
+STABILITY_LIMIT = 2.785
+
+
+def _axpy(a, x, y):
+    return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
+
+
+def rk4_step(field, t, y, h, ctx):
+    """One classical RK4 step of dy/dt = field(t, y, ctx)[0]; returns (y_next, aux at t).
+
+    ``aux`` (the torques etc.) is the field's second output at the step's start."""
+    k1, aux = field(t, y, ctx)
+    k2, _ = field(t + 0.5 * h, _axpy(0.5 * h, k1, y), ctx)
+    k3, _ = field(t + 0.5 * h, _axpy(0.5 * h, k2, y), ctx)
+    k4, _ = field(t + h, _axpy(h, k3, y), ctx)
+    y_next = jax.tree_util.tree_map(
+        lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, k1, k2, k3, k4)
+    return y_next, aux
+
+
+def choose_substeps(dt: float, rho: float, limit: float = ACCURACY_LIMIT) -> int:
+    """Smallest number of RK4 substeps per dt with (dt/substeps) rho <= limit."""
+    if not (rho > 0 and math.isfinite(rho)):
+        return 1
+    return max(1, math.ceil(dt * rho / limit - 1e-12))

@@ -1,0 +1,175 @@
+"""Online metrics of one closed-loop run (no stored trajectories) and the per-run status code.
+
+The accumulator lives in the scan carry and is updated once per output step dt. Its memory is
+O(1) in the horizon, so sweeps keep O(chunk) memory.
+
+Classification follows THEORY §8 (3) and RELIABILITY §3:
+  CONVERGED     finite, sup ||s_c|| <= GROWTH_CAP max(1, ||s_c(0)||) and ||s_c|| <= tol_abs +
+                tol_rel ||s_c(0)|| over the final window;
+  BOUNDED       finite and not converged, and the tail is not decaying;
+  UNDECIDED     finite, not converged, but the tail is still decaying (a longer horizon would
+                decide) or the finer-step confirmations disagree (rule v2 'mixed');
+  DIVERGED      a blow-up (non-finite, or |state| > cap, or excess growth) confirmed at finer steps;
+  INTEGRATOR_UNSTABLE  a blow-up that disappears at both finer confirmation steps;
+  UNDER_RESOLVED       bounded but outside RK4's accuracy regime and the metrics change > 1 %
+                       at finer steps;
+  SINGULAR_INERTIA, SINGULAR_COUPLING, NONFINITE_INPUT: bad data, contained.
+"""
+from __future__ import annotations
+
+import enum
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .coupling import coupling_difference
+
+__all__ = ["Status", "Thresholds", "Acc", "observe", "acc_init", "acc_update", "finalize",
+           "N_ENV", "GROWTH_CAP", "pair_indices"]
+
+
+class Status(enum.IntEnum):
+    CONVERGED = 0
+    BOUNDED = 1
+    DIVERGED = 2
+    INTEGRATOR_UNSTABLE = 3
+    UNDER_RESOLVED = 4
+    UNDECIDED = 5
+    SINGULAR_INERTIA = 6
+    SINGULAR_COUPLING = 7
+    NONFINITE_INPUT = 8
+    NOT_RUN = 255
+
+
+#: sup ||s_c|| above GROWTH_CAP * max(1, ||s_c(0)||) is treated like a blow-up (THEORY §8 (i)).
+GROWTH_CAP = 1e3
+#: number of time bins of the log-envelope used for the decay-rate fit.
+N_ENV = 64
+#: a decay-rate fit needs R^2 above this to be reported (THEORY §8 (4)).
+R2_MIN = 0.95
+
+
+class Thresholds(NamedTuple):
+    """Traced verdict parameters (floats): convergence tolerance and blow-up cap."""
+
+    tol_abs: Any
+    tol_rel: Any
+    window: Any
+    cap: Any
+
+
+def pair_indices(p: int):
+    return [(i, j) for i in range(p) for j in range(i + 1, p)]
+
+
+def observe(problem, gains, t, y, tau):
+    """Instantaneous error norms at time t. Returns a dict of arrays:
+    e (p,) ||q_i - q_d||, e_pair (P,) ||q_i - q_j|| for i < j, q_tilde (p,), z (p,) observer
+    errors, tau (p,) max |tau_i|, s_c () ||[s_dot; w; s; q_tilde]|| (34) with w = z - mu1 q_tilde
+    (pitfall 1), s = M_c e and s_dot = M_c e_dot."""
+    q_d, q_dot_d, _ = problem.trajectory.evaluate(t)
+    e = y.q - q_d
+    e_dot = y.q_dot - q_dot_d
+    p = y.q.shape[0]
+    ii, jj = zip(*pair_indices(p))
+    ii, jj = jnp.array(ii), jnp.array(jj)
+    e_pair = jnp.linalg.norm(y.q[ii] - y.q[jj], axis=-1)
+    q_tilde = y.q - y.q_hat
+    z = y.q_dot - y.v_hat
+    w = z - gains.mu1 * q_tilde
+    s = e + coupling_difference(gains.K, e)
+    s_dot = e_dot + coupling_difference(gains.K, e_dot)
+    s_c = jnp.sqrt(jnp.sum(s_dot**2) + jnp.sum(w**2) + jnp.sum(s**2) + jnp.sum(q_tilde**2))
+    return dict(e=jnp.linalg.norm(e, axis=-1), e_pair=e_pair,
+                q_tilde=jnp.linalg.norm(q_tilde, axis=-1), z=jnp.linalg.norm(z, axis=-1),
+                tau=jnp.max(jnp.abs(tau), axis=-1), s_c=s_c)
+
+
+class Acc(NamedTuple):
+    """Running accumulator (scan carry)."""
+
+    peak: dict          # running max of each observation
+    final: dict         # last observation
+    ise: Any            # integral of sum_i ||e_ii||^2 dt [rad^2 s]
+    s_c0: Any           # ||s_c(0)||
+    last_above: Any     # last time ||s_c|| > tol_abs + tol_rel ||s_c(0)|| [s]
+    window_max: Any     # max ||s_c|| on the final window [T - window, T]
+    env: Any            # (N_ENV,) max ||s_c|| per time bin
+    alive: Any          # bool: no blow-up so far
+    t_fail: Any         # time of the blow-up (inf if none)
+    fail_var: Any       # first bad state block: 0 q, 1 q_dot, 2 q_hat, 3 v_hat (-1 none)
+    inertia_ok: Any     # bool: M(q) numerically SPD at every step
+
+
+def acc_init(obs0, dtype):
+    z = jnp.zeros((), dtype)
+    return Acc(peak=obs0, final=obs0, ise=z, s_c0=obs0["s_c"], last_above=z,
+               window_max=jnp.zeros((), dtype), env=jnp.zeros((N_ENV,), dtype).at[0].set(obs0["s_c"]),
+               alive=jnp.array(True), t_fail=jnp.array(jnp.inf, dtype), fail_var=jnp.array(-1),
+               inertia_ok=jnp.array(True))
+
+
+def acc_update(acc: Acc, obs, t, dt, T, thr: Thresholds, alive, t_fail, fail_var, M_ok):
+    tol = thr.tol_abs + thr.tol_rel * acc.s_c0
+    s_c = obs["s_c"]
+    k = jnp.clip(jnp.floor(t / T * N_ENV).astype(jnp.int32), 0, N_ENV - 1)
+    in_window = t >= T - thr.window - 0.5 * dt
+    return Acc(
+        peak=jax.tree_util.tree_map(jnp.maximum, acc.peak, obs),
+        final=obs,
+        ise=acc.ise + dt * jnp.sum(obs["e"] ** 2),
+        s_c0=acc.s_c0,
+        last_above=jnp.where(s_c > tol, t, acc.last_above),
+        window_max=jnp.where(in_window, jnp.maximum(acc.window_max, s_c), acc.window_max),
+        env=acc.env.at[k].max(s_c),
+        alive=alive, t_fail=t_fail, fail_var=fail_var,
+        inertia_ok=acc.inertia_ok & M_ok,
+    )
+
+
+def decay_rate(env, s_c0, T, floor):
+    """Least-squares slope of log(envelope) on the bins after it first drops below 0.1 s_c(0)
+    and while above ``floor``: returns (rate [1/s] of ||s_c||, R^2, number of bins used)."""
+    centers = (jnp.arange(N_ENV, dtype=env.dtype) + 0.5) * (T / N_ENV)
+    below = env <= 0.1 * s_c0
+    started = jnp.cumsum(below) > 0
+    use = started & (env > floor) & jnp.isfinite(env)
+    w = use.astype(env.dtype)
+    nw = jnp.sum(w)
+    y = jnp.log(jnp.where(use, env, 1.0))
+    xm = jnp.sum(w * centers) / jnp.maximum(nw, 1)
+    ym = jnp.sum(w * y) / jnp.maximum(nw, 1)
+    sxx = jnp.sum(w * (centers - xm) ** 2)
+    sxy = jnp.sum(w * (centers - xm) * (y - ym))
+    syy = jnp.sum(w * (y - ym) ** 2)
+    slope = sxy / jnp.where(sxx > 0, sxx, 1.0)
+    r2 = jnp.where((sxx > 0) & (syy > 0), sxy**2 / jnp.where((sxx > 0) & (syy > 0), sxx * syy, 1.0), 0.0)
+    ok = nw >= 3
+    return jnp.where(ok, -slope, jnp.nan), jnp.where(ok, r2, jnp.nan), nw
+
+
+def finalize(acc: Acc, T, thr: Thresholds, Mc_ok, input_ok):
+    """Metrics dict and the raw status code (before finer-step confirmation)."""
+    tol = thr.tol_abs + thr.tol_rel * acc.s_c0
+    dtype = acc.s_c0.dtype
+    floor = 1e3 * jnp.finfo(dtype).eps * jnp.maximum(1.0, acc.peak["s_c"])
+    rate, r2, nbins = decay_rate(acc.env, acc.s_c0, T, floor)
+    excess = acc.peak["s_c"] > GROWTH_CAP * jnp.maximum(1.0, acc.s_c0)
+    blown = (~acc.alive) | excess
+    converged = (~blown) & (acc.window_max <= tol)
+    # Tail still decaying: last two non-empty envelope bins decrease by a clear factor.
+    tail_decaying = (acc.env[-1] < 0.5 * acc.env[-N_ENV // 8]) & (acc.env[-1] > tol)
+    status = jnp.where(converged, Status.CONVERGED,
+                       jnp.where(blown, Status.DIVERGED,
+                                 jnp.where(tail_decaying, Status.UNDECIDED, Status.BOUNDED)))
+    status = jnp.where(acc.inertia_ok, status, Status.SINGULAR_INERTIA)
+    status = jnp.where(Mc_ok, status, Status.SINGULAR_COUPLING)
+    status = jnp.where(input_ok, status, Status.NONFINITE_INPUT).astype(jnp.uint8)
+    out = {f"peak_{k}": v for k, v in acc.peak.items()}
+    out.update({f"final_{k}": v for k, v in acc.final.items()})
+    out.update(ise=acc.ise, s_c0=acc.s_c0, last_above=acc.last_above, window_max=acc.window_max,
+               decay_rate=jnp.where(r2 > R2_MIN, rate, jnp.nan), decay_r2=r2, env=acc.env,
+               blown_up=blown, t_fail=acc.t_fail, fail_var=acc.fail_var, status=status,
+               tol=tol)
+    return out

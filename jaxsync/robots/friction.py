@@ -1,0 +1,27 @@
+"""Friction model (3), written with tanh (THEORY §2, pitfall 14).
+
+The printed form 1 - 2/(1 + exp(2 w v)) equals tanh(w v) but overflows for large w v.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ..types import Friction
+
+__all__ = ["friction_torque", "no_friction", "friction_lipschitz"]
+
+
+def friction_torque(fr: Friction, v):
+    """f(v) = B_v v + B_f1 tanh(w1 v) + B_f2 tanh(w2 v), elementwise; v (n,) [rad/s] -> [N m]."""
+    return fr.B_v * v + fr.B_f1 * jnp.tanh(fr.w1 * v) + fr.B_f2 * jnp.tanh(fr.w2 * v)
+
+
+def no_friction(n: int, dtype=None) -> Friction:
+    z = jnp.zeros((n,), dtype=dtype)
+    return Friction(B_v=z, B_f1=z, w1=z, B_f2=z, w2=z)
+
+
+def friction_lipschitz(fr: Friction):
+    """Per-joint Lipschitz constant of f: B_v + |B_f1| w1 + |B_f2| w2 [N m s/rad] (THEORY §4.4),
+    used for the stiffness (time-scale) estimate."""
+    return fr.B_v + jnp.abs(fr.B_f1) * jnp.abs(fr.w1) + jnp.abs(fr.B_f2) * jnp.abs(fr.w2)

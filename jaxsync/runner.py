@@ -1,0 +1,136 @@
+"""`jaxsync run`: one closed-loop simulation with a decimated trajectory, a summary, a figure.
+
+Orchestration only: config -> build -> simulate (+ rule-v2 confirmation when needed) -> files.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .build import Built, build
+from .config import RunConfig
+from .integrate import ACCURACY_LIMIT, STABILITY_LIMIT
+from .labels import confirmation_substeps, needs_confirmation, rule_v2
+from .metrics import Status, pair_indices
+
+__all__ = ["simulate_built", "run_to_folder", "summarize"]
+
+
+def simulate_built(b: Built, substeps: int | None = None, record: bool = True):
+    """Run the jitted simulator for a Built problem; returns numpy metrics and trajectory."""
+    import jax
+
+    from .simulate import simulate_jit
+    m, tr = simulate_jit(b.problem, b.gains, b.y0, b.dt, b.thresholds, controller=b.controller,
+                         n_steps=b.n_steps, substeps=substeps or b.substeps,
+                         record_every=b.record_every if record else 0)
+    m = jax.tree_util.tree_map(np.asarray, m)
+    tr = None if tr is None else {k: np.asarray(v) for k, v in tr.items()}
+    return m, tr
+
+
+def _f(x):
+    x = float(x)
+    return x if math.isfinite(x) else (None if math.isnan(x) else ("inf" if x > 0 else "-inf"))
+
+
+def summarize(b: Built, m: dict, confirmation: dict | None) -> dict:
+    h = b.dt / b.substeps
+    pairs = pair_indices(b.p)
+    status = Status(int(m["status"]))
+    s = {
+        "status": status.name,
+        "verdict": {Status.CONVERGED: "converged", Status.BOUNDED: "bounded (not converged)",
+                    Status.DIVERGED: "diverged", Status.INTEGRATOR_UNSTABLE:
+                    "numerically unstable (integrator, not the controller)",
+                    Status.UNDER_RESOLVED: "under-resolved (step too large for these gains)",
+                    Status.UNDECIDED: "undecided (extend the horizon)"}.get(status, status.name),
+        "errors": {
+            **{f"e_{i + 1}{i + 1}": {"final": _f(m["final_e"][i]), "peak": _f(m["peak_e"][i])}
+               for i in range(b.p)},
+            **{f"e_{i + 1}{j + 1}": {"final": _f(m["final_e_pair"][k]), "peak": _f(m["peak_e_pair"][k])}
+               for k, (i, j) in enumerate(pairs)},
+        },
+        "observer_errors": {
+            **{f"q_tilde_{i + 1}": {"final": _f(m["final_q_tilde"][i]), "peak": _f(m["peak_q_tilde"][i])}
+               for i in range(b.p)},
+            **{f"z_{i + 1}": {"final": _f(m["final_z"][i]), "peak": _f(m["peak_z"][i])}
+               for i in range(b.p)},
+        },
+        "peak_torque": {f"tau_{i + 1}": _f(m["peak_tau"][i]) for i in range(b.p)},
+        "s_c": {"initial": _f(m["s_c0"]), "peak": _f(m["peak_s_c"]), "final": _f(m["final_s_c"]),
+                "final_window_max": _f(m["window_max"]), "tolerance": _f(m["tol"])},
+        "ise": _f(m["ise"]),
+        "last_time_above_tolerance": _f(m["last_above"]),
+        "decay_rate_s_c": _f(m["decay_rate"]),
+        "decay_rate_r2": _f(m["decay_r2"]),
+        "blow_up": {"happened": bool(m["blown_up"]), "t_fail": _f(m["t_fail"]),
+                    "block": ["q", "q_dot", "q_hat", "v_hat"][int(m["fail_var"])]
+                    if int(m["fail_var"]) >= 0 else None},
+        "integration": {
+            "dt": b.dt, "substeps": b.substeps, "substeps_auto": b.substeps_auto, "h": h,
+            "rho_estimate": _f(b.rho), "h_rho": _f(h * b.rho),
+            "accuracy_limit": ACCURACY_LIMIT, "stability_limit": STABILITY_LIMIT,
+            "step_ok": bool(h * b.rho <= ACCURACY_LIMIT),
+        },
+        "units": {"errors": "rad (Euclidean norm over joints)", "torque": "N m (max |tau| over joints)",
+                  "decay_rate": "1/s, of ||s_c|| (not squared)"},
+    }
+    if not s["integration"]["step_ok"]:
+        s["integration"]["warning"] = (
+            f"h*rho = {h * b.rho:.3g} exceeds RK4's accuracy regime ({ACCURACY_LIMIT}); "
+            + ("beyond its stability limit; " if h * b.rho > STABILITY_LIMIT else "")
+            + "the run was confirmed at finer steps (see confirmation)")
+    if confirmation:
+        s["confirmation"] = confirmation
+    return s
+
+
+def run_built(b: Built):
+    """Simulate, and apply rule v2 when the run blew up or its step is under-resolved."""
+    m, tr = simulate_built(b)
+    confirmation = None
+    h = b.dt / b.substeps
+    if bool(needs_confirmation(m["status"], h, b.rho)):
+        s1, s2 = confirmation_substeps(b.dt, b.substeps, b.rho)
+        m1, _ = simulate_built(b, substeps=s1, record=False)
+        m2, _ = simulate_built(b, substeps=s2, record=False)
+        final = rule_v2(m["status"], m["peak_s_c"], m1["status"], m1["peak_s_c"], m2["status"])
+        confirmation = {"rule": "v2 (RELIABILITY §0 item 3)", "raw_status": Status(int(m["status"])).name,
+                        "substeps": [s1, s2],
+                        "status_at": [Status(int(m1["status"])).name, Status(int(m2["status"])).name],
+                        "peak_s_c_at": [_f(m1["peak_s_c"]), _f(m2["peak_s_c"])]}
+        m = dict(m)
+        m["status"] = np.asarray(final)
+    return m, tr, confirmation
+
+
+def _atomic_write(path: Path, data: bytes):
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = True) -> dict:
+    b = build(cfg)
+    m, tr, conf = run_built(b)
+    summary = summarize(b, m, conf)
+    summary["name"] = cfg.name
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out / "resolved_config.yaml", resolved_yaml.encode())
+    import io
+    buf = io.BytesIO()
+    np.savez(buf, **tr, axes=np.array("time, robot, joint"))
+    _atomic_write(out / "trajectory.npz", buf.getvalue())
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
+    if figure:
+        from .plots import time_plot
+        time_plot(tr, out / "figure", title=cfg.name, joint=0)
+    return summary

@@ -1,0 +1,186 @@
+"""Closed-loop correctness (issue 2): Lemma 2, the full-state loop (10)/(11), decoupling at
+K = 0, observer invariance, master-slave, RK4 order and agreement with scipy DOP853."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.stats import linregress
+
+import helpers as H
+from jaxsync.closed_loop import estimated_state_field, full_state_field, make_context
+from jaxsync.control import team_terms
+from jaxsync.coupling import coupling_difference
+from jaxsync.integrate import RK4_A, RK4_B, RK4_C
+from jaxsync.metrics import Status
+from jaxsync.observer import observer_literal
+from jaxsync.simulate import simulate_jit
+from jaxsync.types import State
+
+#: Round-off level for identities evaluated once at one state in float64 (a few hundred ulps
+#: of O(1..1e3) quantities).
+ROUNDOFF = 1e-10
+#: RK4 at h = 1 ms on these gains leaves energy-like quantities accurate to ~1e-9 per step;
+#: allowed increase of V (11) between samples.
+V_INTEGRATION_TOL = 1e-8
+
+rng = np.random.default_rng(7)
+Z0 = jnp.array([[2.0, -2.0], [-1.0, 1.5]])   # THEORY §10 velocity-estimate errors [rad/s]
+
+
+def random_state(p=2, n=2, scale=1.0):
+    a = lambda: jnp.asarray(rng.normal(size=(p, n)) * scale)
+    return State(q=a(), q_dot=a(), q_hat=a(), v_hat=a())
+
+
+def test_rk4_tableau():
+    # B4: sum(b) = 1 and A 1 = c, to 1e-15.
+    assert abs(sum(RK4_B) - 1.0) < 1e-15
+    for row, c in zip(RK4_A, RK4_C):
+        assert abs(sum(row) - c) < 1e-15
+
+
+@pytest.mark.parametrize("p", [2, 3])
+def test_lemma2_literal_observer_reproduces_x(p):
+    """Feeding tau of (14) into the literal observer (19) gives back x = M_c^-1 y (Lemma 2),
+    with non-symmetric coupling and a mismatched model."""
+    plant = H.pelican_team(scales=(1.0,) * p)
+    model = H.pelican_team(scales=tuple(1.0 + 0.1 * i for i in range(p)))
+    K = jnp.asarray(rng.uniform(0.0, 3.0, size=(p, p, 2))) * (1.0 - jnp.eye(p))[:, :, None]
+    g = H.gains(p=p, fc=0.0)
+    g = type(g)(K_p=jnp.asarray(rng.uniform(1, 20, p)), K_d=jnp.asarray(rng.uniform(0.5, 3, p)),
+                mu1=g.mu1, mu2=g.mu2, K=K, friction_comp=g.friction_comp)
+    prob = H.problem(plant=plant, model=model, disturbance=H.zero_disturbance(p))
+    y = random_state(p)
+    t = jnp.asarray(0.37)
+    dy, aux = estimated_state_field(t, y, make_context(prob, g))
+    _, dv_lit = observer_literal(g, team_terms(model, y.q), y.q - y.q_hat, y.v_hat, aux["tau"])
+    np.testing.assert_allclose(dv_lit, aux["x"], rtol=0, atol=ROUNDOFF * float(jnp.max(jnp.abs(aux["x"]))))
+    np.testing.assert_allclose(dy.v_hat, aux["x"], rtol=0, atol=0)
+
+
+def _s_dynamics_residual(prob, g, y, t):
+    """M s_ddot + (C(q, q_dot) + K_d) s_dot + K_p s, (p, n), for the full-state loop (10)."""
+    dy, _ = full_state_field(t, y, make_context(prob, g))
+    q_d, q_dot_d, q_ddot_d = prob.trajectory.evaluate(t)
+    K = g.K
+    s = y.q - q_d + coupling_difference(K, y.q)
+    s_dot = y.q_dot - q_dot_d + coupling_difference(K, y.q_dot)
+    s_ddot = dy.q_dot - q_ddot_d + coupling_difference(K, dy.q_dot)
+    T = team_terms(prob.plant, y.q)
+    C_sdot = jnp.einsum("pkjl,pl,pj->pk", T.Gamma, y.q_dot, s_dot)
+    return (jnp.einsum("pkj,pj->pk", T.M, s_ddot) + C_sdot + g.K_d[:, None] * s_dot
+            + g.K_p[:, None] * s), T, s, s_dot
+
+
+def test_full_state_s_dynamics_and_lyapunov():
+    """(10) holds along a simulated run and V of (11) does not increase beyond RK4 error."""
+    prob, g = H.problem(), H.gains(k=2.0)
+    y0 = H.state()
+    y0 = State(q=y0.q, q_dot=y0.q_dot + jnp.array([[0.5, -0.3], [0.2, 0.1]]), q_hat=y0.q,
+               v_hat=y0.q_dot)
+    m, tr = simulate_jit(prob, g, y0, 1e-3, H.THR, controller="full_state", n_steps=2000,
+                         substeps=1, record_every=10)
+    Vs = []
+    for k in range(0, tr["t"].shape[0], 5):
+        y = State(q=tr["q"][k], q_dot=tr["q_dot"][k], q_hat=tr["q_hat"][k], v_hat=tr["v_hat"][k])
+        res, T, s, s_dot = _s_dynamics_residual(prob, g, y, tr["t"][k])
+        assert float(jnp.max(jnp.abs(res))) < ROUNDOFF * 100
+        Vs.append(float(0.5 * jnp.einsum("pk,pkj,pj->", s_dot, T.M, s_dot)
+                        + 0.5 * jnp.sum(g.K_p[:, None] * s**2)))
+    dV = np.diff(Vs)
+    assert np.all(dV <= V_INTEGRATION_TOL), dV.max()
+    assert Vs[-1] < 0.5 * Vs[0]
+    assert int(m["status"]) in (Status.CONVERGED, Status.BOUNDED, Status.UNDECIDED)
+
+
+def test_zero_coupling_is_p_independent_trackers():
+    """K = 0: each robot's trajectory does not depend on the others (bitwise), and permuting
+    the robots permutes the outputs (B6 iii, iv)."""
+    prob, g = H.problem(), H.gains(k=0.0)
+    base = H.state(z0=Z0)
+    other = H.state(e0=jnp.array([[0.3, -0.2], [0.9, -0.7]]), z0=jnp.array([[2.0, -2.0], [3.0, 0.1]]))
+    kw = dict(n_steps=500, substeps=1, record_every=50)
+    _, a = simulate_jit(prob, g, base, 1e-3, H.THR, **kw)
+    _, b = simulate_jit(prob, g, other, 1e-3, H.THR, **kw)
+    np.testing.assert_array_equal(a["q"][:, 0], b["q"][:, 0])
+    np.testing.assert_array_equal(a["v_hat"][:, 0], b["v_hat"][:, 0])
+    swapped = jax.tree_util.tree_map(lambda x: x[::-1], base)
+    _, c = simulate_jit(prob, g, swapped, 1e-3, H.THR, **kw)
+    np.testing.assert_array_equal(a["q"][:, ::-1], c["q"])
+
+
+def test_observer_errors_stay_zero_with_exact_model_and_estimated_equals_full_state():
+    """THEORY §4.3: q_hat(0) = q(0), v_hat(0) = q_dot(0), exact model -> q_tilde = z = 0 for
+    all t, and the estimated-state loop coincides with the full-state loop."""
+    prob, g = H.problem(), H.gains(k=1.0)
+    y0 = H.state()
+    kw = dict(n_steps=2000, substeps=1, record_every=50)
+    m, a = simulate_jit(prob, g, y0, 1e-3, H.THR, controller="observer", **kw)
+    _, b = simulate_jit(prob, g, y0, 1e-3, H.THR, controller="full_state", **kw)
+    assert float(np.max(m["peak_q_tilde"])) < ROUNDOFF
+    assert float(np.max(m["peak_z"])) < ROUNDOFF * 100   # z ~ 1e-14 rad/s: round-off of x
+    np.testing.assert_allclose(a["q"], b["q"], atol=1e-9)
+
+
+def test_observer_converges_from_velocity_estimate_error():
+    """THEORY §10: z(0) = ((2,-2),(-1,1.5)) rad/s, low gains mu1 = 20, mu2 = 300 -> converges."""
+    prob, g = H.problem(), H.gains(mu1=20.0, mu2=300.0)
+    m, _ = simulate_jit(prob, g, H.state(z0=Z0), 1e-3, H.THR, n_steps=10000, substeps=1)
+    assert int(m["status"]) == Status.CONVERGED
+    assert float(np.max(m["final_z"])) < 1e-3
+    # THEORY §10: the decay is the s-mode rate of (10), about 1.39 1/s; 10 % covers the
+    # envelope-fit bias of the 64-bin estimate.
+    assert abs(float(m["decay_rate"]) - 1.39) < 0.14
+
+
+def test_master_slave_converges():
+    prob, g = H.problem(), H.gains(topology="master_slave", k=5.0)
+    m, _ = simulate_jit(prob, g, H.state(z0=Z0), 1e-3, H.THR, n_steps=10000, substeps=1)
+    assert int(m["status"]) == Status.CONVERGED
+    assert float(m["final_e_pair"][0]) < 1e-4
+
+
+# ---------------------------------------------------------------- RK4 against scipy DOP853
+def _reference(prob, g, y0, T, controller="observer"):
+    ctx = make_context(prob, g)
+    flat0, unravel = jax.flatten_util.ravel_pytree(y0)
+    field = {"observer": estimated_state_field, "full_state": full_state_field}[controller]
+    f = jax.jit(lambda t, v: jax.flatten_util.ravel_pytree(field(t, unravel(v), ctx)[0])[0])
+    sol = solve_ivp(lambda t, v: np.asarray(f(jnp.asarray(t), jnp.asarray(v))), (0.0, T),
+                    np.asarray(flat0), method="DOP853", rtol=1e-12, atol=1e-12)
+    assert sol.success
+    return sol.y[:, -1]
+
+
+def _final(tr):
+    y = State(q=tr["q"][-1], q_dot=tr["q_dot"][-1], q_hat=tr["q_hat"][-1], v_hat=tr["v_hat"][-1])
+    return np.asarray(jax.flatten_util.ravel_pytree(y)[0])
+
+
+def test_rk4_order_against_dop853():
+    """B3: error at T = 1 s versus dt = 2^-k, k = 6..10: log-log slope 4 +- 0.5."""
+    prob, g = H.problem(), H.gains(mu1=20.0, mu2=300.0, k=1.0)
+    y0 = H.state(z0=Z0)
+    T = 1.0
+    ref = _reference(prob, g, y0, T)
+    errs, hs = [], []
+    for k in range(6, 11):
+        n = 2**k
+        # one record at the end only: record_every = n_steps
+        _, tr = simulate_jit(prob, g, y0, T / n, H.THR, n_steps=n, substeps=1, record_every=n)
+        errs.append(np.linalg.norm(_final(tr) - ref))
+        hs.append(T / n)
+    slope = linregress(np.log(hs), np.log(errs)).slope
+    assert 3.5 <= slope <= 4.5, (slope, errs)
+
+
+def test_rk4_matches_dop853_over_5s():
+    """Over 5 s the RK4 result agrees with DOP853 (rtol = atol = 1e-12) to 1e-8 relative,
+    with bound-satisfying gains (mu1 = 50.25, mu2 = 6700) and h = 0.25 ms."""
+    prob, g = H.problem(), H.gains(k=1.0)
+    y0 = H.state(z0=Z0)
+    ref = _reference(prob, g, y0, 5.0)
+    _, tr = simulate_jit(prob, g, y0, 1e-3, H.THR, n_steps=5000, substeps=4, record_every=5000)
+    rel = np.linalg.norm(_final(tr) - ref) / np.linalg.norm(ref)
+    assert rel < 1e-8, rel
