@@ -38,7 +38,6 @@ line on a heatmap, useless as a test oracle for simulated behaviour.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -840,6 +839,9 @@ def theorem3_margin(constants: BoundConstants, gains, eta0=None, variant: str = 
     return ms[idx], idx
 
 
+_theorem3_margin_jit = jax.jit(theorem3_margin, static_argnames=("variant", "golden_iters"))
+
+
 # =================================================================================================
 # 4. Report
 # =================================================================================================
@@ -908,8 +910,8 @@ def bounds_report(constants_list, gains=None, K=None, variant: str = "printed",
         gj = dict(K_p=jnp.asarray(K_p), K_d=jnp.asarray(K_d), mu1=jnp.asarray(mu1),
                   mu2=jnp.asarray(float(g["mu2"])), K=jnp.asarray(Kc))
         res = {}
-        for label, e in (("fixed_eta0", float(eta0)), ("best_eta0", None)):
-            m, b = theorem3_margin(bc, gj, eta0=e, variant=variant)
+        for label, e in (("fixed_eta0", jnp.asarray(float(eta0))), ("best_eta0", None)):
+            m, b = _theorem3_margin_jit(bc, gj, e, variant=variant)
             res[label] = {"satisfied": bool(m > 0), "margin": float(m),
                           "log_ratio": float(2 * np.arctanh(np.clip(float(m), -1 + 1e-16,
                                                                     1 - 1e-16))),

@@ -286,10 +286,6 @@ def _unknown_key(full: str, key, options: Sequence[str], loc: Optional[str]) -> 
 
 # --- the schema -----------------------------------------------------------------------------
 
-def _meta(f) -> Mapping:
-    return f.metadata
-
-
 def _section_cls(f):
     return f.default_factory
 
@@ -370,8 +366,8 @@ class _Ctx:
 
 
 def _is_number(v) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, (bool,)) and \
-        type(v).__name__ != "bool_"
+    # bool is an int subclass: true/false (and YAML 1.1's yes/no/on/off) are not numbers.
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
 
 
 def _to_float(v, key, loc) -> float:
@@ -795,6 +791,7 @@ def _run_checks(tree: dict, path: str, where) -> None:
 
 
 register_rules(RunConfig, _run_dims, _run_checks)
+_check_schema(RunConfig)
 
 
 # --- overrides, loading, dumping --------------------------------------------------------------

@@ -61,6 +61,11 @@ def team(pel_cf):
     return [pel_cf, pel_cf]
 
 
+#: One compiled margin per (variant, eta0 mode, p): eager calls would re-trace the golden loop.
+margin_jit = jax.jit(B.theorem3_margin, static_argnames=("variant", "golden_iters"))
+requirements_jit = jax.jit(B.theorem3_requirements, static_argnames=("variant", "golden_iters"))
+
+
 def close(a, b, rtol):
     return abs(a - b) <= rtol * abs(b)
 
@@ -107,17 +112,17 @@ def test_serial_chain_constants_equal_pelican(V_M, pel_cf):
     if importlib.util.find_spec("jaxsync.robots.serial_chain") is None:
         pytest.skip("jaxsync.robots.serial_chain not available")
     from jaxsync.robots.serial_chain import pelican_chain
-    num = B.model_constants(pelican_chain(), V_M, n_q=1024, n_dirs=64)
+    num = B.model_constants(pelican_chain(), V_M, n_q=1024, n_dirs=64, n_starts=3)
     for k in ("M_m", "M_M", "C_M", "M_pM"):
         assert close(getattr(num, k), getattr(pel_cf, k), RTOL_CHAIN), k
 
 
 def test_team_constants_cache_and_stacked(V_M):
     r = Pelican.default()
-    out = B.team_model_constants([r, r, r.scaled(2.0)], V_M, n_q=256, n_dirs=32)
+    out = B.team_model_constants([r, r, r.scaled(2.0)], V_M, n_q=1024, n_dirs=64)
     assert out[0] is out[1] and out[2] is not out[0]
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), r, r.scaled(2.0))
-    out2 = B.team_model_constants(stacked, V_M, p=2, n_q=256, n_dirs=32)
+    out2 = B.team_model_constants(stacked, V_M, p=2, n_q=1024, n_dirs=64)
     assert close(out2[1].M_m, out[2].M_m, RTOL_NUMERIC_CONSTANTS)
 
 
@@ -139,10 +144,13 @@ def test_main_case_s10(team):
     assert close(B.pd_term(team, mu1, e0, "printed")[0], -15272, RTOL_4SF)
     assert close(B.pd_term(team, mu1, e0, "corrected")[0], -224, RTOL_3SF)
     # lambda_m(M_v) at multiples of mu2* and the saturation limit (GAP 3).
-    for f, ref in ((1.01, 0.0021), (1.1, 0.0193), (10.0, 0.151), (1e12, 0.1636)):
+    for f, ref in ((1.01, 0.0021), (1.1, 0.0193), (10.0, 0.151)):
         lm = np.linalg.eigvalsh(B.mv_matrix(team, Kd, mu1, f * m2[0], e0, K, "printed"))[0, 0]
         tol = RTOL_2SF if ref == 0.0021 else RTOL_3SF
         assert close(lm, ref, tol), (f, lm)
+    # mu2 -> inf: lambda_m(M_v) -> lambda_m of the leading 2x2 block (eigvalsh of M_v itself
+    # loses the small eigenvalue to round-off once M33 ~ 1e16).
+    assert close(np.linalg.eigvalsh(Mv[:2, :2])[0], 0.1636, RTOL_3SF)
     o = B.optimal_eta0(team, Kd, mu1, K, "printed")
     assert close(o["eta0"], 0.0733, RTOL_3SF) and close(o["mu2"], 7972, RTOL_4SF)
     # grid check of the closed-form eta0*
@@ -220,7 +228,6 @@ def test_sylvester_consistency(variant):
     """margin > 0 (fixed eta0) <=> K_p, K_d > 0, every M_vi positive definite (eigvalsh) and
     mu2 above every PD term."""
     rng = np.random.default_rng(1234)
-    margin = jax.jit(lambda bc, g, e: B.theorem3_margin(bc, g, eta0=e, variant=variant))
     n_pos = n_neg = 0
     for _ in range(400):
         p = int(rng.integers(1, 4))
@@ -239,7 +246,7 @@ def test_sylvester_consistency(variant):
         mu2 = base * 10 ** rng.normal(0.05, 0.3)
         g = dict(K_p=jnp.asarray(K_p), K_d=jnp.asarray(K_d), mu1=jnp.asarray(mu1),
                  mu2=jnp.asarray(mu2), K=jnp.asarray(Kc))
-        m, code = margin(bc, g, jnp.asarray(e0))
+        m, code = margin_jit(bc, g, jnp.asarray(e0), variant=variant)
         if abs(float(m)) < SYLVESTER_BOUNDARY_GUARD:
             continue
         lam = [np.linalg.eigvalsh(_mv_reference(c, i, K_d, Kc, mu1, mu2, e0, variant))
@@ -261,29 +268,30 @@ def test_best_eta0_margin_and_requirements(pel_cf, V_M):
     minimisation, and dominates every fixed eta0."""
     other = B.closed_form_pelican_constants(
         dataclasses.replace(Pelican.default(), m2=jnp.asarray(2 * 2.0458)), V_M)
-    for team in ([pel_cf, pel_cf], [pel_cf, other], [pel_cf, other, pel_cf]):
+    # (Each (team size, variant) pair costs compilations: identical robots are covered by the
+    # §10 tests; here a heterogeneous pair in every variant and a triple in one.)
+    for team, variants in (([pel_cf, other], B.VARIANTS), ([pel_cf, other, pel_cf], ("printed",))):
         bc = B.BoundConstants.from_model_constants(team)
         p = len(team)
-        for variant in B.VARIANTS:
+        for variant in variants:
             Kd = np.linspace(0.7, 1.3, p)
             for K in (0.0, 0.5):
                 mu1 = 2.5 * B.mu1_star(team, Kd, K, 0.02, variant).max()
                 ref = B.optimal_eta0(team, Kd, mu1, K, variant)
-                req = jax.jit(lambda kd, m1, k: B.theorem3_requirements(
-                    bc, kd, m1, k, None, variant))(jnp.asarray(Kd), jnp.asarray(mu1),
-                                                   B.coupling_matrix(K, p, jnp))
+                req = requirements_jit(bc, jnp.asarray(Kd), jnp.asarray(mu1),
+                                       B.coupling_matrix(K, p, jnp), None, variant=variant)
                 assert close(float(req["mu2_req"]), ref["mu2"], RTOL_GOLDEN_VS_SCIPY)
                 g = dict(K_p=jnp.ones(p), K_d=jnp.asarray(Kd), mu1=jnp.asarray(mu1),
                          mu2=jnp.asarray(1.3 * ref["mu2"]), K=B.coupling_matrix(K, p, jnp))
-                m_best, b_best = B.theorem3_margin(bc, g, None, variant)
+                m_best, b_best = margin_jit(bc, g, None, variant=variant)
                 assert float(m_best) > 0 and int(b_best) in (B.BIND_MU1, B.BIND_MU2)
                 assert close(float(m_best), 0.3 / 2.3, 1e-6) or int(b_best) == B.BIND_MU1
                 for e in np.linspace(0.05, 0.999, 7) * ref["eta0_max"]:
-                    m_fix, _ = B.theorem3_margin(bc, g, float(e), variant)
+                    m_fix, _ = margin_jit(bc, g, jnp.asarray(e), variant=variant)
                     assert float(m_fix) <= float(m_best) + 1e-12
                 # Just below the optimal requirement the best-eta0 margin is negative.
                 g2 = dict(g, mu2=jnp.asarray(0.999 * ref["mu2"]))
-                m2_, b2_ = B.theorem3_margin(bc, g2, None, variant)
+                m2_, b2_ = margin_jit(bc, g2, None, variant=variant)
                 assert float(m2_) < 0 and int(b2_) == B.BIND_MU2
 
 
@@ -348,9 +356,9 @@ def test_binding_codes(team):
              (dict(mu2=jnp.asarray(1e4)), 0.02, B.BIND_MU2),
              (dict(mu2=jnp.asarray(7.9e3)), None, B.BIND_MU2)]
     for upd, e0, code in cases:
-        m, b = B.theorem3_margin(bc, {**base, **upd}, e0)
+        m, b = margin_jit(bc, {**base, **upd}, None if e0 is None else jnp.asarray(e0))
         assert float(m) <= 0 and int(b) == code, (upd, e0, float(m), int(b))
-    assert float(B.theorem3_margin(bc, {**base, "mu2": jnp.asarray(8.0e3)}, None)[0]) > 0
+    assert float(margin_jit(bc, {**base, "mu2": jnp.asarray(8.0e3)}, None)[0]) > 0
     # The printed PD term binds only for M_m of order 1 SI unit or more.
     big = B.BoundConstants(M_m=jnp.array([10.0]), M_M=jnp.array([20.0]), C_M=jnp.array([0.1]),
                            M_pM=jnp.array([0.1]), V_M=jnp.asarray(1.0))
@@ -380,10 +388,11 @@ def test_vmap_1e5_gain_sets(team):
 
 def test_margin_gradient_finite(team):
     bc = B.BoundConstants.from_model_constants(team)
+    # mu2 = 1e4 binds both with eta0 = 0.02 (vs 18873) and with the best eta0 (vs 7972).
     g = dict(K_p=jnp.array([10.0, 10.0]), K_d=jnp.array([1.0, 1.0]), mu1=jnp.asarray(28.19),
-             mu2=jnp.asarray(2e4), K=jnp.ones((2, 2)))
+             mu2=jnp.asarray(1e4), K=jnp.ones((2, 2)))
     for e0 in (None, 0.02):
-        grads = jax.grad(lambda gg: B.theorem3_margin(bc, gg, e0)[0])(g)
+        grads = jax.jit(jax.grad(lambda gg: B.theorem3_margin(bc, gg, e0)[0]))(g)
         assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(grads))
         assert float(grads["mu2"]) > 0
 

@@ -107,7 +107,7 @@ def test_a3_quoted_exponent_is_not_a_number(tmp_path):
     _fails(tmp_path, "gains:\n  mu2: '1e4'\n", r"gains\.mu2: expected a number, got '1e4'")
 
 
-# --- A4 YAML 1.1 surprises in numeric fields --------------------------------------------------------
+# --- A4 YAML 1.1 surprises in numeric fields ----------------------------------------------
 
 @pytest.mark.parametrize("literal, pattern", [
     ("no", r"got a boolean \(false"),
@@ -119,7 +119,8 @@ def test_a3_quoted_exponent_is_not_a_number(tmp_path):
     ("1:30", r"got '1:30' \(YAML 1.1 would read this as base-60"),
 ])
 def test_a4_yaml11_surprises(tmp_path, literal, pattern):
-    _fails(tmp_path, f"gains:\n  mu1: {literal}\n", r":2: gains\.mu1: expected a number, " + pattern)
+    _fails(tmp_path, f"gains:\n  mu1: {literal}\n",
+           r":2: gains\.mu1: expected a number, " + pattern)
 
 
 @pytest.mark.parametrize("field", ["robots:\n  count: no", "gains:\n  K_p: [1, off]",
@@ -167,7 +168,8 @@ def test_a5_signs(tmp_path, text, pattern):
      r"coupling\.matrix: expected shape \(2, 2, 2\), got \(3, 3\)"),
     ("coupling:\n  topology: explicit\n  matrix: 1\n",
      r"coupling\.matrix: expected shape \(2, 2, 2\), got a number"),
-    ("coupling:\n  topology: explicit\n  matrix: [[[0, 0, 0], [1, 1, 1]], [[1, 1, 1], [0, 0, 0]]]\n",
+    ("coupling:\n  topology: explicit\n"
+     "  matrix: [[[0, 0, 0], [1, 1, 1]], [[1, 1, 1], [0, 0, 0]]]\n",
      r"coupling\.matrix: expected shape \(2, 2, 2\), got \(2, 2, 3\)"),
     ("trajectory:\n  b: [1, 2, 3]\n", r"trajectory\.b: expected shape \(2,\), got \(3,\)"),
     ("trajectory:\n  kind: sinusoids\n  amp: [[1, 2], [3, 4]]\n  freq: [[1, 2, 3], [1, 2, 3]]\n",

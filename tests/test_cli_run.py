@@ -1,0 +1,109 @@
+"""End-to-end `jaxsync run`: shipped configs produce every listed file; bad input exits 2 with
+one line naming the key and no traceback; finished runs are never silently overwritten."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxsync.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+FILES = ("resolved_config.yaml", "trajectory.npz", "summary.json", "figure.png", "figure.pdf")
+
+
+@pytest.mark.parametrize("config", ["pelican_pair.yaml", "cft_standin_pair.yaml"])
+def test_run_shipped_configs(tmp_path, config, capsys):
+    out = tmp_path / "out"
+    # A 2 s horizon keeps CI short; the full 10 s runs are in the closing notes.
+    rc = main(["run", str(ROOT / "configs" / config), "simulation.T=2.0", "-o", str(out)])
+    assert rc == 0
+    for f in FILES:
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] in ("CONVERGED", "BOUNDED", "UNDECIDED")
+    assert {"e_11", "e_22", "e_12"} <= set(s["errors"])
+    assert s["integration"]["step_ok"]
+    tr = np.load(out / "trajectory.npz")
+    p, n = tr["q"].shape[1:]
+    for k in ("t", "q", "q_dot", "q_hat", "v_hat", "q_d", "tau"):
+        assert k in tr.files
+    assert tr["q_d"].shape == (tr["t"].shape[0], n)
+    assert tr["t"][-1] == pytest.approx(2.0)
+    # A second run into the same folder is refused (exit 2), the first is kept.
+    before = (out / "summary.json").read_bytes()
+    assert main(["run", str(ROOT / "configs" / config), "-o", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert (out / "summary.json").read_bytes() == before
+
+
+def test_fixed_step_violation_is_reported(tmp_path):
+    """A user-fixed dt outside RK4's accuracy regime is said in the summary and confirmed at
+    finer steps (rule v2), never silently accepted."""
+    out = tmp_path / "o"
+    rc = main(["run", str(ROOT / "configs" / "pelican_pair.yaml"), "simulation.T=1.0",
+               "simulation.dt=0.01", "simulation.substeps=1", "-o", str(out), "--no-figure"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["integration"]["step_ok"]
+    assert "exceeds" in s["integration"]["warning"]
+    assert "confirmation" in s
+    assert s["status"] != "CONVERGED" or s["confirmation"]["status_at"]
+
+
+BAD = [
+    ("unknown key", "gains:\n  mu_2: 1.0\n", r"unknown key gains\.mu_2 \(did you mean mu2\?\)"),
+    ("wrong type", "gains:\n  K_p: fast\n", r"gains\.K_p"),
+    ("bool as number", "gains:\n  mu1: no\n", r"gains\.mu1"),
+    ("negative gain", "gains:\n  K_d: -1.0\n", r"gains\.K_d.*> 0"),
+    ("negative coupling", "gains:\n  coupling: -1.0\n", r"gains\.coupling"),
+    ("nan", "gains:\n  mu2: .nan\n", r"gains\.mu2"),
+    ("duplicate", "gains:\n  mu1: 10.0\n  mu1: 20.0\n", r"duplicate.*mu1"),
+    ("shape", "initial:\n  e0: [1.0, 2.0, 3.0]\n", r"initial\.e0"),
+    ("p < 2", "robots:\n  count: 1\n", r"robots\.count"),
+    ("dt > T", "simulation:\n  T: 1.0\n  dt: 2.0\n", r"simulation\.dt"),
+    ("python tag", "gains: !!python/object/apply:os.system ['true']\n", r"tag|python"),
+    ("syntax", "gains: [1, 2\n", r"bad\.yaml:\d+:\d+: syntax error"),
+]
+
+
+@pytest.mark.parametrize("name,text,pattern", BAD, ids=[b[0] for b in BAD])
+def test_bad_configs_exit_2(tmp_path, capsys, name, text, pattern):
+    import re
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("name: bad\n" + text)
+    rc = main(["run", str(cfg), "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("jaxsync: error:"), err
+    assert re.search(pattern, lines[0]), lines[0]
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_bad_override_and_missing_file(tmp_path, capsys):
+    assert main(["run", str(ROOT / "configs" / "pelican_pair.yaml"), "gains.mu2=-1"]) == 2
+    assert "gains.mu2" in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "missing.yaml")]) == 2
+    assert "missing.yaml" in capsys.readouterr().err
+
+
+def test_unwritable_output_exits_3(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc = main(["run", str(ROOT / "configs" / "pelican_pair.yaml"), "-o", str(blocker / "sub")])
+    assert rc == 3
+    assert "cannot write" in capsys.readouterr().err
+
+
+def test_module_entry_point_no_traceback(tmp_path):
+    """`python -m jaxsync` on a bad file: exit 2, one line on stderr, no traceback."""
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("name: x\nobserver:\n  mu3: 1\n")
+    r = subprocess.run([sys.executable, "-m", "jaxsync", "run", str(cfg)], capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert r.stderr.strip().count("\n") == 0
