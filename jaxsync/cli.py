@@ -99,7 +99,7 @@ def make_parser():
 
 def main(argv=None) -> int:
     ap = make_parser()
-    args = ap.parse_args(argv)
+    args = ap.parse_intermixed_args(argv)
     from .config import ConfigError
     try:
         return args.func(args)

@@ -11,6 +11,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._linalg import inertia_ok
 from .control import (estimated_references, sync_error, team_coriolis, team_friction,
                       team_solve, team_terms)
 from .coupling import coupling_difference, coupling_matrix_inverse
@@ -46,6 +47,11 @@ def _plant_acceleration(plant_terms, plant, y: State, tau_applied, d):
     return team_solve(plant_terms, rhs)
 
 
+def _inertia_ok(terms):
+    """All plant inertia matrices numerically SPD (SINGULAR_INERTIA otherwise)."""
+    return jnp.all(jax.vmap(inertia_ok)(terms.M))
+
+
 def _terms_pair(problem: Problem, q):
     plant_terms = team_terms(problem.plant, q)
     model_terms = plant_terms if problem.exact_model else team_terms(problem.model, q)
@@ -54,7 +60,7 @@ def _terms_pair(problem: Problem, q):
 
 def estimated_state_field(t, y: State, ctx: Context):
     """Estimated-state closed loop (14)-(16), (19), (47). Returns (dy, aux) with
-    aux = dict(tau=tau_if (p, n) applied torque, x=d/dt v_hat)."""
+    aux = dict(tau=tau_if (p, n) applied torque, x=d/dt v_hat, M_ok=plant inertia SPD)."""
     problem, gains, M_c_inv = ctx
     K = gains.K
     q_d, q_dot_d, q_ddot_d = problem.trajectory.evaluate(t)
@@ -77,7 +83,8 @@ def estimated_state_field(t, y: State, ctx: Context):
     # 9: plant.
     d = disturbance_torque(problem.disturbance, t)
     q_ddot = _plant_acceleration(plant_terms, problem.plant, y, tau_f, d)
-    return State(q=y.q_dot, q_dot=q_ddot, q_hat=dq_hat, v_hat=x), dict(tau=tau_f, x=x)
+    return State(q=y.q_dot, q_dot=q_ddot, q_hat=dq_hat, v_hat=x), dict(tau=tau_f, x=x,
+                                                                    M_ok=_inertia_ok(plant_terms))
 
 
 def full_state_field(t, y: State, ctx: Context):
@@ -114,7 +121,8 @@ def full_state_field(t, y: State, ctx: Context):
     tau = (jnp.einsum("pkj,pj->pk", model_terms.M, q_ddot_d - coupling_difference(K, q_ddot))
            + r - d + team_coriolis(plant_terms, y.q_dot, y.q_dot) + plant_terms.g
            + team_friction(problem.plant, y.q_dot))
-    return State(q=y.q_dot, q_dot=q_ddot, q_hat=y.q_dot, v_hat=q_ddot), dict(tau=tau, x=q_ddot)
+    return State(q=y.q_dot, q_dot=q_ddot, q_hat=y.q_dot, v_hat=q_ddot), dict(
+        tau=tau, x=q_ddot, M_ok=_inertia_ok(plant_terms))
 
 
 FIELDS = {"observer": estimated_state_field, "full_state": full_state_field}

@@ -2,7 +2,8 @@
 
 The schema is the dataclasses below. Every field carries metadata used by the validator:
   - ``kind``: "float", "int", "bool", "str", "array" (nested list of floats or a scalar to
-    broadcast), "section" (a nested dataclass)
+    broadcast), "section" (a nested dataclass), "any" (passed through unvalidated, locations
+    kept, for a schema whose own code checks the value, e.g. the sweep file's ``axes``)
   - ``check``: "positive", "nonneg", "finite" (all numbers are always required finite)
   - ``choices`` for str; ``shape`` for arrays, with symbols 'p' (robots) and 'n' (joints), e.g.
     ("p", "n"); an array field accepts any prefix-broadcastable value (a scalar, a list of p, a
@@ -196,7 +197,7 @@ MAX_ARRAY_ELEMENTS = 1_000_000
 MAX_ARRAY_RANK = 8
 _INT64_MAX = 2**63 - 1
 
-_KINDS = ("float", "int", "bool", "str", "array", "section", "mapping", "int_or_auto")
+_KINDS = ("float", "int", "bool", "str", "array", "section", "mapping", "int_or_auto", "any")
 _RULES = {
     "positive": (lambda x: x > 0, "must be > 0"),
     "nonneg": (lambda x: x >= 0, "must be >= 0"),
@@ -587,6 +588,8 @@ def _v_section(cls, data, path: str, loc: Optional[str], ctx: _Ctx) -> dict:
             tree[name] = _v_array(v, meta, key, vloc, scope=path)
         elif kind == "mapping":
             tree[name] = _v_mapping(v, meta, key, vloc, scope=key)
+        elif kind == "any":  # the schema's own code validates it (see the module docstring)
+            tree[name] = v
     if cls in _RULES_BY_CLS:
         dims_fn, checks_fn = _RULES_BY_CLS[cls]
         _resolve_shapes(tree, dims_fn(tree))
@@ -824,7 +827,9 @@ def apply_overrides(raw: Mapping, overrides: Iterable[str] = (), cls=RunConfig) 
     """Return a copy of ``raw`` with ``key.path=value`` overrides applied (Hydra style).
 
     Values are parsed by the same strict YAML loader (``gains.mu2=1e4`` is a float,
-    ``initial.e0=[[0.1,0],[0,0.1]]`` a nested list, ``a.b=`` is null). Key paths are checked
+    ``initial.e0=[[0.1,0],[0,0.1]]`` a nested list, ``a.b=`` is null). An override may also be
+    a tuple ``(key.path, value, location)`` with the value already parsed (it is used as is;
+    errors are attributed to ``location``). Key paths are checked
     against schema ``cls`` (unknown keys fail with did-you-mean); values are checked later by
     :func:`validate`, which attributes errors to ``override 'key=value'``.
     """
@@ -837,20 +842,30 @@ def apply_overrides(raw: Mapping, overrides: Iterable[str] = (), cls=RunConfig) 
     if isinstance(overrides, str):
         overrides = [overrides]
     for ov in overrides:
-        if not isinstance(ov, str) or "=" not in ov:
-            raise ConfigError(f"override {ov!r}: expected key.path=value (e.g. gains.mu2=1e4)")
-        keypath, text = ov.split("=", 1)
-        keypath = keypath.strip()
-        where = f"override {_short(repr(ov), 80)}"
-        segs = keypath.split(".")
-        if not keypath or any(not s for s in segs):
-            raise ConfigError("expected key.path=value with a dotted key path", location=where)
-        try:
-            value = _yaml.load_string(text, source=where)
-        except _yaml.YAMLInputError as e:
-            raise ConfigError(f"{keypath}: cannot parse the value: {e.problem}", key=keypath,
-                              location=where) from None
-        _relabel(value, where)
+        if isinstance(ov, tuple) and len(ov) == 3:
+            # (key.path, already parsed value, location): e.g. a sweep file's ``set:`` entries,
+            # whose values keep their own file:line locations.
+            keypath, value, where = ov
+            keypath = str(keypath).strip()
+            segs = keypath.split(".")
+            if not keypath or any(not s for s in segs):
+                raise ConfigError(f"{keypath!r}: expected a dotted key path", location=where)
+            value = _copy_tree(value)
+        else:
+            if not isinstance(ov, str) or "=" not in ov:
+                raise ConfigError(f"override {ov!r}: expected key.path=value (e.g. gains.mu2=1e4)")
+            keypath, text = ov.split("=", 1)
+            keypath = keypath.strip()
+            where = f"override {_short(repr(ov), 80)}"
+            segs = keypath.split(".")
+            if not keypath or any(not s for s in segs):
+                raise ConfigError("expected key.path=value with a dotted key path", location=where)
+            try:
+                value = _yaml.load_string(text, source=where)
+            except _yaml.YAMLInputError as e:
+                raise ConfigError(f"{keypath}: cannot parse the value: {e.problem}", key=keypath,
+                                  location=where) from None
+            _relabel(value, where)
         node, c, prefix, in_mapping = out, cls, "", False
         for i, seg in enumerate(segs):
             full = _join(prefix, seg)

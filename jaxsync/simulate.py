@@ -12,9 +12,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from ._linalg import inertia_ok
 from .closed_loop import FIELDS, make_context
-from .control import team_terms
 from .integrate import rk4_step
 from .metrics import Thresholds, acc_init, acc_update, finalize, observe
 from .types import State
@@ -52,7 +50,9 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     ctx = make_context(problem, gains)
     dtype = y0.q.dtype
     dt = jnp.asarray(dt, dtype)
-    h = dt / substeps
+    # substeps may be a Python int (static: the inner loop is a scan) or a traced integer (the
+    # sweep engine's finer-step confirmations reuse the same compiled program).
+    h = dt / (jnp.asarray(substeps).astype(dtype) if not isinstance(substeps, int) else substeps)
     T = dt * n_steps
     cap = jnp.asarray(thresholds.cap, dtype)
     input_ok = state_finite(y0) & jnp.all(jnp.stack(
@@ -71,7 +71,10 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
             y_next, _ = rk4_step(field, t + i.astype(dtype) * h, y_, h, ctx)
             return y_next
 
-        y_new = jax.lax.fori_loop(0, substeps, sub, y)
+        # The first substep's first stage gives tau(t) and the inertia check at t for free
+        # (no extra vector-field or model evaluation per output step).
+        y_first, aux = rk4_step(field, t, y, h, ctx)
+        y_new = jax.lax.fori_loop(1, substeps, sub, y_first)
         bad = _bad_blocks(y_new, cap)
         now_bad = acc.alive & jnp.any(bad)
         alive = acc.alive & ~now_bad
@@ -80,10 +83,8 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
         fail_var = jnp.where(now_bad, jnp.argmax(bad), acc.fail_var)
         # Freeze a failed run at its last good state (the "double where" keeps NaNs out).
         y_keep = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), y_new, y)
-        _, aux = field(t1, y_keep, ctx)
-        M_ok = jnp.all(jax.vmap(inertia_ok)(team_terms(problem.plant, y_keep.q).M))
         obs = observe(problem, gains, t1, y_keep, aux["tau"])
-        acc = acc_update(acc, obs, t1, dt, T, thresholds, alive, t_fail, fail_var, M_ok)
+        acc = acc_update(acc, obs, t1, dt, T, thresholds, alive, t_fail, fail_var, aux["M_ok"])
         return (y_keep, acc), (y_keep, aux["tau"])
 
     if record_every and record_every > 0:
