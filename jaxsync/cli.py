@@ -99,7 +99,14 @@ def make_parser():
 
 def main(argv=None) -> int:
     ap = make_parser()
-    args = ap.parse_intermixed_args(argv)
+    # Overrides may also follow options (`bounds cfg --variant x a.b=1`): argparse leaves such
+    # trailing a.b=v tokens unrecognised; anything else unrecognised is still an error.
+    args, extra = ap.parse_known_args(argv)
+    bad = [e for e in extra if e.startswith("-") or "=" not in e or not hasattr(args, "overrides")]
+    if bad:
+        ap.error(f"unrecognized arguments: {' '.join(bad)}")
+    if extra:
+        args.overrides = list(args.overrides) + extra
     from .config import ConfigError
     try:
         return args.func(args)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import textwrap
 import warnings
 from pathlib import Path
@@ -510,7 +511,20 @@ def _subtitle(ds, ds_full, x, y, panel_dims, select_notes) -> list:
         parts.append(f"horizon T = {_fmt(hor)} s")
     parts.extend(select_notes)
     lines.append("; ".join(parts))
-    return [textwrap.fill(s, 110) for s in lines]
+    return [_wrap_parts(s, 110) for s in lines]
+
+
+def _wrap_parts(text: str, width: int) -> str:
+    """Wrap at '; ' and ', ' only, so 'K_d = 1 N m s/rad' never splits inside a value."""
+    out, line = [], ""
+    for tok in re.split(r"(?<=[;,]) ", text):
+        if line and len(line) + 1 + len(tok) > width:
+            out.append(line)
+            line = tok
+        else:
+            line = f"{line} {tok}" if line else tok
+    out.append(line)
+    return "\n".join(out)
 
 
 def heatmap(ds, out_stem: Path, x: str, y: str, color: str = "converged_fraction",

@@ -337,14 +337,14 @@ def test_plot_run_dir_from_netcdf(tmp_path, res2, ds2):
 def test_plot_run_dir_int8_status_and_pages(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
-    ds = make_ds(k_d=np.linspace(0.5, 2.0, 13))
+    ds = make_ds(k_d=[0.5, 1.0, 2.0])
     st = ds["status"].values.astype(np.int16)
     st[0, 0, 0, 0] = 255
     ds = ds.assign(status=(ds["status"].dims, st.astype(np.uint8).astype(np.int8)))  # 255 -> -1
     ds.to_netcdf(run / "results.nc", engine="scipy")
-    paths = plots.plot_run_dir(run, colors="converged_fraction")
-    # 13 K_d panels > 12: one figure per K_d value
-    assert len(paths) == 2 * 13
+    paths = plots.plot_run_dir(run, colors="converged_fraction", max_panels=2)
+    # 3 K_d panels > max_panels: one figure per K_d value
+    assert len(paths) == 2 * 3
     assert (run / "figures" / "heatmap_converged_fraction_mu1_mu2_K_d=0.5.png").exists()
     counts = plots.status_counts(ds["status"].values)
     assert counts["not_run"][0, 0, 0] == 1

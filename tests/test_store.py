@@ -150,7 +150,7 @@ def start_runner(out, cs, n, delay=0.0, mode="run", sweep_id=SID):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-# ------------------------------------------------------------------------ write / resume (C7, E1, E4, E6)
+# ---------------------------------------------------------------- write / resume (C7, E1, E4, E6)
 
 def test_complete_run_equals_direct_computation(tmp_path):
     out = tmp_path / "out"
@@ -490,7 +490,7 @@ def test_n_total_mismatch_refused(tmp_path):
     assert ei.value.exit_code == 2 and "n_total" in str(ei.value)
 
 
-# ------------------------------------------------------------------------ disk full, unwritable (C10, C11)
+# ---------------------------------------------------------------- disk full, unwritable (C10, C11)
 
 def _chunk_names(out):
     return sorted(p.name for p in (out / "chunks").glob("chunk_*.npz"))

@@ -576,8 +576,8 @@ class SweepStore:
             if not d.is_dir():
                 continue
             with os.scandir(d) as it:
-                stale = [e.path for e in it
-                         if e.is_file(follow_symlinks=False) and fnmatch.fnmatch(e.name, TMP_PATTERN)]
+                stale = [e.path for e in it if e.is_file(follow_symlinks=False)
+                         and fnmatch.fnmatch(e.name, TMP_PATTERN)]
             for path in stale:
                 os.unlink(path)
                 log.info("removed stale temp file %s", path)
@@ -724,7 +724,8 @@ class SweepStore:
         except Exception as exc:   # BadZipFile, EOFError, ValueError, zlib/CRC errors, ...
             raise _Corrupt(f"unreadable: {type(exc).__name__}: {exc}") from exc
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise _Corrupt(f"unknown format {meta.get('format') if isinstance(meta, dict) else meta}")
+            fmt = meta.get("format") if isinstance(meta, dict) else meta
+            raise _Corrupt(f"unknown format {fmt}")
         if meta.get("sweep_id") != self.sweep_id:
             raise _Corrupt(f"belongs to sweep {meta.get('sweep_id')}, not {self.sweep_id}")
         if meta.get("n_total") != self.n_total:
