@@ -1,14 +1,16 @@
-"""Small dense solves for the n x n inertia matrices.
+"""Small dense linear algebra written out in jnp, with no LAPACK custom calls.
 
 For n = 2 the closed form is used: ``jnp.linalg.solve`` on 2 x 2 systems was measured 4-5x
-slower than component form on CPU (issue 4). Larger n use a Cholesky solve (M is SPD, P1).
+slower than component form on CPU (issue 4). Larger n use an unrolled Cholesky (M is SPD, P1).
+LAPACK custom calls (eigvals, inv, cholesky) are also avoided because, run concurrently on
+several CPU host devices, they hung the sweep engine (jax 0.10.2, measured: a sharded batch
+with ``jnp.linalg.eigvals`` deadlocked in most tries, the same batch without it never).
 """
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jax.scipy.linalg import cho_factor, cho_solve
 
-__all__ = ["spd_solve", "inertia_ok"]
+__all__ = ["spd_solve", "inertia_ok", "inv_diag_dominant", "spectral_radius"]
 
 #: det(M)/trace(M)^n below this counts as a singular inertia matrix (SINGULAR_INERTIA): the
 #: smallest eigenvalue relative to the scale of M is then below ~1e-12, so M^-1 loses all digits.
@@ -24,7 +26,63 @@ def spd_solve(M, b):
         m00, m01, m11 = M[0, 0], M[0, 1], M[1, 1]
         det = m00 * m11 - m01 * m01
         return jnp.stack([m11 * b[0] - m01 * b[1], m00 * b[1] - m01 * b[0]]) / det
-    return cho_solve(cho_factor(M, lower=True), b)
+    return _cholesky_solve(M, b)
+
+
+def _cholesky_solve(M, b):
+    """Unrolled Cholesky M = L L^T and two triangular solves (n static and small)."""
+    n = M.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = M[j, j] - sum(L[j][k] * L[j][k] for k in range(j))
+        L[j][j] = jnp.sqrt(d)
+        for i in range(j + 1, n):
+            L[i][j] = (M[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    y = [None] * n
+    for i in range(n):
+        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return jnp.stack(x)
+
+
+def inv_diag_dominant(A):
+    """Inverse of a strictly diagonally dominant (…, m, m) matrix by Gauss-Jordan elimination
+    without pivoting (stable for such matrices; M_c is one, Lemma 1). m static and small."""
+    m = A.shape[-1]
+    eye = jnp.broadcast_to(jnp.eye(m, dtype=A.dtype), A.shape)
+    W = jnp.concatenate([A, eye], axis=-1)
+    for k in range(m):
+        W = W.at[..., k, :].set(W[..., k, :] / W[..., k, k:k + 1])
+        for i in range(m):
+            if i != k:
+                W = W.at[..., i, :].set(W[..., i, :] - W[..., i, k:k + 1] * W[..., k, :])
+    return W[..., m:]
+
+
+#: repeated squarings in :func:`spectral_radius`: rho <= ||J^m||^(1/m) with m = 2^6 = 64
+#: overestimates rho by at most cond(V)^(1/64) (V the eigenvectors of J): a few percent.
+SPECTRAL_SQUARINGS = 6
+
+
+def spectral_radius(J, squarings: int = SPECTRAL_SQUARINGS):
+    """Upper estimate of the spectral radius of J (d, d) by Gelfand's formula,
+    rho(J) <= ||J^m||^(1/m), m = 2^squarings, with renormalisation at every squaring so
+    nothing overflows. No LAPACK; jit/vmap friendly."""
+    norm = lambda A: jnp.max(jnp.sum(jnp.abs(A), axis=-1))
+    n0 = norm(J)
+    safe = jnp.where(n0 > 0, n0, 1.0)
+    B = J / safe
+    c = jnp.log(safe)
+    for _ in range(squarings):
+        B = B @ B
+        nb = norm(B)
+        nb_safe = jnp.where(nb > 0, nb, 1.0)
+        B = B / nb_safe
+        c = 2.0 * c + jnp.log(nb_safe)
+    rho = jnp.exp(c / (2.0 ** squarings))
+    return jnp.where(n0 > 0, rho, 0.0)
 
 
 def inertia_ok(M):

@@ -76,6 +76,53 @@ def cmd_bounds(args) -> int:
     return bounds_for_config(cfg, variant=args.variant, json_path=args.json, eta0=args.eta0)
 
 
+def _default_cpu_devices():
+    """On CPU, XLA runs one host device on about one core: expose one device per core so each
+    chunk is sharded over all of them (issue 4). Must happen before jax is imported; an
+    explicit XLA_FLAGS device count or JAXSYNC_DEVICES wins."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" in flags or "jax" in sys.modules:
+        return
+    n = os.environ.get("JAXSYNC_DEVICES") or str(len(os.sched_getaffinity(0))
+                                                  if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
+
+
+def cmd_sweep(args) -> int:
+    from .sweep.spec import load_sweep_config
+    cfg = load_sweep_config(args.sweep, args.overrides)
+    out = Path(args.out) if args.out else Path("runs") / cfg.name
+    _probe_writable(out)
+    if args.devices:
+        os.environ["JAXSYNC_DEVICES"] = str(args.devices)
+    _default_cpu_devices()
+    _setup_jax()
+    if args.distributed:
+        import jax
+        jax.distributed.initialize()
+    from .sweep.engine import run_sweep
+    from .sweep.store import StoreError
+    try:
+        return run_sweep(cfg, out, argv=["sweep"] + list(args.raw_argv), chunk_size=args.chunk_size,
+                         overwrite=args.overwrite, allow_large=args.allow_large,
+                         max_points=args.max_points, plot=not args.no_plot)
+    except StoreError as exc:
+        raise CliError(str(exc), exc.exit_code)
+
+
+def cmd_plot(args) -> int:
+    from .plots import plot_run_dir
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "results.nc").is_file():
+        raise CliError(f"{run_dir} holds no results.nc (run or finish the sweep first)")
+    opts = {}
+    if args.color:
+        opts["color"] = args.color
+    for pth in plot_run_dir(run_dir, **opts):
+        print(f"jaxsync plot: wrote {pth}")
+    return EXIT_OK
+
+
 def make_parser():
     ap = argparse.ArgumentParser(prog="jaxsync", description=__doc__.splitlines()[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks for bad input")
@@ -94,6 +141,23 @@ def make_parser():
     b.add_argument("--eta0", type=float, default=0.02, help="fixed eta0 for the printed mu2* (default 0.02)")
     b.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     b.set_defaults(func=cmd_bounds)
+    s = sub.add_parser("sweep", help="run or resume a sweep of gain sets x initial conditions")
+    s.add_argument("sweep")
+    s.add_argument("overrides", nargs="*", help="a.b=value overrides of the sweep file")
+    s.add_argument("-o", "--out", help="output folder (default runs/<name>); rerun to resume")
+    s.add_argument("--overwrite", action="store_true", help="move a different sweep in the folder aside")
+    s.add_argument("--allow-large", action="store_true", help="run a sweep above --max-points")
+    s.add_argument("--max-points", type=int, default=2_000_000)
+    s.add_argument("--chunk-size", type=int, default=None, help="runs per chunk (not result-affecting)")
+    s.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
+    s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (multi-host)")
+    s.add_argument("--no-plot", action="store_true")
+    s.set_defaults(func=cmd_sweep)
+    pl = sub.add_parser("plot", help="redraw the figures of a finished sweep from results.nc")
+    pl.add_argument("run_dir")
+    pl.add_argument("--color", choices=("converged_fraction", "median_decay_rate", "critical_radius"))
+    pl.add_argument("overrides", nargs="*", help=argparse.SUPPRESS)
+    pl.set_defaults(func=cmd_plot)
     return ap
 
 
@@ -101,7 +165,9 @@ def main(argv=None) -> int:
     ap = make_parser()
     # Overrides may also follow options (`bounds cfg --variant x a.b=1`): argparse leaves such
     # trailing a.b=v tokens unrecognised; anything else unrecognised is still an error.
+    raw_argv = list(sys.argv[2:] if argv is None else argv[1:])
     args, extra = ap.parse_known_args(argv)
+    args.raw_argv = raw_argv
     bad = [e for e in extra if e.startswith("-") or "=" not in e or not hasattr(args, "overrides")]
     if bad:
         ap.error(f"unrecognized arguments: {' '.join(bad)}")
@@ -120,7 +186,7 @@ def main(argv=None) -> int:
             raise
         print(f"jaxsync: I/O error: {exc}", file=sys.stderr)
         return EXIT_IO
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # a second Ctrl-C during a sweep, or one outside it
         print("jaxsync: interrupted", file=sys.stderr)
         return 130
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from ._linalg import inv_diag_dominant
+
 __all__ = ["topology_pattern", "coupling_gains", "coupling_difference", "coupling_matrix",
            "coupling_matrix_inverse", "solve_coupled", "TOPOLOGIES"]
 
@@ -77,9 +79,10 @@ def coupling_matrix(K):
 
 def coupling_matrix_inverse(K):
     """(M_c^(l))^-1 for every joint, (n, p, p). M_c is a nonsingular M-matrix for K >= 0
-    (Lemma 1) but not symmetric when K_ij != K_ji, so a general inverse (LU), not Cholesky.
+    (Lemma 1) but not symmetric when K_ij != K_ji, so not Cholesky: strictly diagonally
+    dominant, so Gauss-Jordan without pivoting is stable (and needs no LAPACK call).
     Computed once per gain set: M_c is constant (pitfall 18)."""
-    return jnp.linalg.inv(coupling_matrix(K))
+    return inv_diag_dominant(coupling_matrix(K))
 
 
 def solve_coupled(M_c_inv, y):

@@ -2,8 +2,9 @@
 sweep's results.nc with the Theorem 3 boundary (THEORY §8, §5.3); the semi-global radius plot.
 
 Everything here reads saved data only (``plot_run_dir`` redraws a run directory from its
-results.nc), so figures can be redrawn without recomputing. The Theorem 3 margin is computed by the
-caller (``bounds.theorem3_margin``) and stored per gain point as ``thm3_margin``; plots just read it.
+results.nc), so figures can be redrawn without recomputing. The Theorem 3 margin is computed by
+the caller (``bounds.theorem3_margin``) and stored per gain point as ``thm3_margin``; plots just
+read it.
 """
 from __future__ import annotations
 
@@ -99,7 +100,8 @@ COLOR_LABELS = {
 }
 
 _GREY = "0.78"          # "no data" cells (RELIABILITY §3: drawn explicitly, never as a NaN colour)
-_HATCH = "0.12"         # hatch colour: visible on every part of viridis
+_HATCH = "0.1"          # hatch colour on light cells
+_HATCH_LIGHT = "0.92"   # ... and on dark cells
 _HATCH_PATTERN = "//"
 _DPI = 130
 #: beyond this many small multiples a figure stops being readable; ask for a ``select``.
@@ -477,7 +479,7 @@ def _json_attr(ds, name):
     return raw
 
 
-def _subtitle(ds, ds_full, x, y, panel_dims, select_notes) -> list:
+def _subtitle(ds, ds_full, select_notes) -> list:
     """Lines under the title: fixed gains; ICs and horizon; slices."""
     lines = []
     swept = set(_gain_dims(ds_full))
@@ -658,12 +660,17 @@ def heatmap(ds, out_stem: Path, x: str, y: str, color: str = "converged_fraction
     for k, (ax, d) in enumerate(zip(flat, data)):
         ax.set_facecolor("white")
         mesh = ax.pcolormesh(xe, ye, d["color"], cmap=cm, norm=norm, shading="flat")
-        hy, hx = np.nonzero(d["hatched"])
-        if hy.size:
-            rects = [Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i])
-                     for i, j in zip(hy, hx)]
-            ax.add_collection(PatchCollection(rects, facecolor="none", edgecolor=_HATCH,
-                                              hatch=_HATCH_PATTERN, linewidth=0.0, zorder=2))
+        # hatch in black on light cells and in white on dark ones, so it shows on every colour
+        rgba = cm(norm(d["color"]))
+        lum = 0.299 * rgba[..., 0] + 0.587 * rgba[..., 1] + 0.114 * rgba[..., 2]
+        for dark, hcol in ((False, _HATCH), (True, _HATCH_LIGHT)):
+            hy, hx = np.nonzero(d["hatched"] & ((lum < 0.4) == dark))
+            if hy.size:
+                rects = [Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i])
+                         for i, j in zip(hy, hx)]
+                ax.add_collection(PatchCollection(rects, facecolor="none", edgecolor=hcol,
+                                                  hatch=_HATCH_PATTERN, linewidth=0.0,
+                                                  zorder=2))
         for seg in d["boundary"]:
             ax.plot(seg[:, 0], seg[:, 1], zorder=4, **boundary_style)
         if d["mu1_star"] is not None:
@@ -706,7 +713,6 @@ def heatmap(ds, out_stem: Path, x: str, y: str, color: str = "converged_fraction
 
     # ---- legend: boundary, μ1*, hatching, no data, and what could not be drawn
     handles, labels = [], []
-    notes = []
     blank = Patch(visible=False)
     states = [d["margin_state"] for d in data]
     if thm3 and not has_margin:
@@ -753,7 +759,7 @@ def heatmap(ds, out_stem: Path, x: str, y: str, color: str = "converged_fraction
             txt = parts[0]
         handles.append(Patch(facecolor="white", edgecolor=_HATCH, hatch=_HATCH_PATTERN, lw=0.0))
         labels.append(f"hatched: {txt} runs in {n_hatched} cell{'s' if n_hatched != 1 else ''}"
-                      " (excluded from the colour statistic)")
+                      "\n(excluded from the colour statistic)")
     n_masked = int(sum(np.sum(d["masked"]) for d in data))
     if n_masked:
         why = {"converged_fraction": "no decided run",
@@ -777,10 +783,13 @@ def heatmap(ds, out_stem: Path, x: str, y: str, color: str = "converged_fraction
     caption = "; ".join(cap)
     notes = list(labels) + [caption]
 
-    leg = fig.legend(handles, labels, loc="outside lower center", ncols=1,
-                     fontsize=small, frameon=False, handlelength=2.6,
-                     title=textwrap.fill(caption, 120 if n == 1 else 40 * ncols + 10),
-                     title_fontsize=small, alignment="left")
+    # wrap the caption to the figure width (about 0.6 em per character)
+    width = int(0.92 * figsize[0] * 72 / (0.6 * small))
+    wrapped = ["\n".join(_wrap_parts(line, width) for line in lab.split("\n"))
+               for lab in labels]
+    fig.legend(handles, wrapped, loc="outside lower center", ncols=1, fontsize=small,
+               frameon=False, handlelength=2.6, handleheight=1.1,
+               title=_wrap_parts(caption, width), title_fontsize=small, alignment="left")
 
     if title is None:
         what = {"converged_fraction": "converged fraction",
@@ -793,7 +802,7 @@ def heatmap(ds, out_stem: Path, x: str, y: str, color: str = "converged_fraction
         comp = ds.attrs.get("complete")
         if comp is not None and not bool(comp):
             title += " [INCOMPLETE sweep]"
-    sub = _subtitle(ds, ds_full, x, y, panel_dims, select_notes)
+    sub = _subtitle(ds, ds_full, select_notes)
     fig.suptitle("\n".join([title] + sub), fontsize=small + 1)
 
     paths = _save(fig, out_stem)
@@ -834,8 +843,6 @@ def radius_scaling_plot(scales, r_c_min, r_c_quantiles: dict, out_stem: Path, *,
     Non-finite or non-positive values are left out (said in the legend).
     Returns a :class:`PlotResult` (paths, .figure, .axes, .data = [dict of the arrays]).
     """
-    from matplotlib.lines import Line2D  # noqa: F401  (kept for symmetry with heatmap)
-
     s = np.asarray(scales, dtype=float)
     rmin = np.asarray(r_c_min, dtype=float)
     if s.ndim != 1 or rmin.shape != s.shape:

@@ -12,6 +12,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
+from ._linalg import spectral_radius
 from .closed_loop import FIELDS, make_context
 from .integrate import rk4_step
 from .metrics import Thresholds, acc_init, acc_update, finalize, observe
@@ -119,14 +120,15 @@ simulate_jit = jax.jit(simulate, static_argnames=("controller", "n_steps", "subs
 
 
 def closed_loop_rate(problem, gains, y: State, t, controller="observer"):
-    """Spectral radius rho [1/s] of the Jacobian of the closed-loop vector field at (t, y):
+    """Spectral radius rho [1/s] of the Jacobian of the closed-loop vector field at (t, y)
+    (Gelfand upper estimate, a few percent high; see _linalg.spectral_radius):
     the fastest local time scale, used to choose RK4 substeps (h rho <= 0.5) and to decide
     which runs need finer-step confirmation (rule v2)."""
     field = FIELDS[controller]
     ctx = make_context(problem, gains)
     flat, unravel = jax.flatten_util.ravel_pytree(y)
     J = jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(field(t, unravel(v), ctx)[0])[0])(flat)
-    return jnp.max(jnp.abs(jnp.linalg.eigvals(J)))
+    return spectral_radius(J)
 
 
 import jax.flatten_util  # noqa: E402  (used above; imported here to keep the header short)

@@ -1,5 +1,6 @@
-"""plots.py: heatmaps of results.nc (layout: jaxsync/sweep/__init__.py) with the Theorem 3 boundary,
-the radius-scaling plot and plot_run_dir. Synthetic datasets only; no simulation, no jax in plots."""
+"""plots.py: heatmaps of results.nc (layout: jaxsync/sweep/__init__.py) with the Theorem 3
+boundary, the radius-scaling plot and plot_run_dir. Synthetic datasets only; no simulation, and no
+jax in plots."""
 import json
 import subprocess
 import sys
@@ -92,8 +93,10 @@ def expected_fraction(status):
 
 
 def legend_texts(res):
+    """Legend entries and the caption (legend title), line breaks of the wrapping undone."""
     leg = res.figure.legends[0]
-    return [t.get_text() for t in leg.get_texts()], leg.get_title().get_text()
+    return ([t.get_text().replace("\n", " ") for t in leg.get_texts()],
+            leg.get_title().get_text().replace("\n", " "))
 
 
 @pytest.fixture(scope="module")
@@ -156,11 +159,12 @@ def test_hatched_and_masked_cells(res2):
     d = res2.data[0]
     assert {(ix, iy) for iy, ix in zip(*np.nonzero(d["hatched"]))} == HATCHED
     assert {(ix, iy) for iy, ix in zip(*np.nonzero(d["masked"]))} == ALL_EXCLUDED
-    # one hatch rectangle per hatched cell, at that cell's edges
-    (coll,) = [c for c in res2.axes[0].collections if c.get_hatch() == "//"]
+    # one hatch rectangle per hatched cell, at that cell's edges (black or white hatch by the
+    # cell's luminance)
+    colls = [c for c in res2.axes[0].collections if c.get_hatch() == "//"]
     xe, ye = d["x_edges"], d["y_edges"]
     corners = set()
-    for p in coll.get_paths():
+    for p in (p for c in colls for p in c.get_paths()):
         v = p.vertices
         corners.add((int(np.argmin(abs(np.log(xe) - np.log(v[:, 0].min())))),
                      int(np.argmin(abs(np.log(ye) - np.log(v[:, 1].min()))))))
@@ -174,7 +178,7 @@ def test_hatched_and_masked_cells(res2):
     st = make_ds()["status"].values
     n_conv, n_bnd, n_div = (int(np.sum(st == k)) for k in (C0, B, D))
     assert (f"decided: {n_conv} converged, {n_bnd} bounded, {n_div} diverged"
-            in caption.replace("\n", " "))
+            in caption)
 
 
 def test_log_cell_edges(res2):
@@ -298,6 +302,13 @@ def test_three_dims_small_multiples(tmp_path):
     assert res2.axes[0].get_xlabel() == "K_d [N m s/rad]"
 
 
+def test_select_ic_radius(tmp_path, ds2):
+    res = plots.heatmap(ds2, tmp_path / "ir", "mu1", "mu2", select={"ic_radius": 0.45})
+    want = expected_fraction(ds2["status"].values[:, :, 2:]).T      # ICs 2, 3 have radius 0.5
+    np.testing.assert_allclose(res.data[0]["fraction"], want, equal_nan=True)
+    assert "ICs with radius 0.5" in res.figure.get_suptitle()
+
+
 def test_too_many_panels(tmp_path):
     ds = make_ds(k_d=np.linspace(0.5, 2.0, 13))
     with pytest.raises(ValueError, match="select"):
@@ -348,6 +359,26 @@ def test_plot_run_dir_int8_status_and_pages(tmp_path):
     assert (run / "figures" / "heatmap_converged_fraction_mu1_mu2_K_d=0.5.png").exists()
     counts = plots.status_counts(ds["status"].values)
     assert counts["not_run"][0, 0, 0] == 1
+
+
+def test_partial_sweep_fill_values_are_not_run(tmp_path, ds2):
+    # the store writes a partial sweep's missing runs as _FillValue (int16 min); xarray reads them
+    # back as NaN in a float array: they count as NOT_RUN, never as a status
+    run = tmp_path / "run"
+    run.mkdir()
+    st = ds2["status"].values.astype(np.int16)
+    st[2, 3, :] = np.iinfo(np.int16).min
+    out = ds2.assign(status=(ds2["status"].dims, st))
+    out["status"].encoding["_FillValue"] = np.int16(np.iinfo(np.int16).min)
+    out.attrs["complete"] = 0
+    out.to_netcdf(run / "results.nc", engine="scipy")
+    back = xr.open_dataset(run / "results.nc").load()
+    assert back["status"].dtype.kind == "f"
+    res = plots.heatmap(back, tmp_path / "p", "mu1", "mu2")
+    d = res.data[0]
+    assert d["counts"]["not_run"][3, 2] == 4 and d["masked"][3, 2] and d["hatched"][3, 2]
+    assert "[INCOMPLETE sweep]" in res.figure.get_suptitle()
+    assert plots.plot_run_dir(run, colors="converged_fraction")
 
 
 def test_radius_scaling_plot(tmp_path):

@@ -6,9 +6,10 @@ manifest, lock, resume, assembly into results.nc).
 
 Index space: a global index g maps to (gain index a, initial-condition index c) by
 g = a * N_ic + c (lexicographic, gain axes outermost in the order written in the sweep file).
-The initial condition c is drawn with ``fold_in(root_key, c)``: every gain set sees the same
-initial conditions (common random numbers, so heatmap cells are comparable) and nothing depends
-on chunk size or device count.
+IC c = r_idx * count + d_idx is direction d_idx (drawn with ``fold_in(root_key, d_idx)``) at
+radius r_idx: every gain set sees the same initial conditions (common random numbers, so heatmap
+cells are comparable), every radius the same directions, and nothing depends on chunk size or
+device count.
 
 results.nc (xarray Dataset, netCDF3 via scipy):
   dims     one per swept axis (grid), named by the axis' short name (``mu1`` for gains.mu1), or a

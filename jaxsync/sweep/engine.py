@@ -116,8 +116,13 @@ def make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric: float
     chunk_size = int(math.ceil(chunk_size / nd) * nd)  # shards must be equal
     mesh = Mesh(np.array(devices), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    fn = jax.jit(jax.vmap(element), in_shardings=(sharding, sharding, sharding),
-                 out_shardings=sharding)
+    # shard_map, not a plain sharded jit: each device runs its own vmap over its shard, so the
+    # batched while-loop of per-element substeps reduces its predicate locally. Under a
+    # sharded jit that reduction became a cross-device collective inside the time loop, which
+    # deadlocked on CPU host devices.
+    spec = PartitionSpec("batch")
+    fn = jax.jit(jax.shard_map(jax.vmap(element), mesh=mesh, in_specs=(spec, spec, spec),
+                               out_specs=spec, check_vma=False))
     return ChunkProgram(fn=fn, chunk_size=chunk_size, n_devices=nd, sharding=sharding)
 
 
@@ -128,7 +133,7 @@ def _call(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps: np.ndar
     args = (jnp.asarray(vals, dtype), jnp.asarray(c, jnp.int32), jnp.asarray(substeps, jnp.int32))
     args = jax.device_put(args, prog.sharding)
     out = prog.fn(*args)
-    return {k: np.asarray(v) for k, v in out.items()}
+    return {k: np.array(v) for k, v in out.items()}  # writable copies (rule v2 edits them)
 
 
 def _pad(a: np.ndarray, size: int):
@@ -210,3 +215,259 @@ def provenance(cfg_id: str, argv, seed, precision: str) -> dict:
                 x64=bool(jax.config.jax_enable_x64), precision=precision,
                 xla_flags=os.environ.get("XLA_FLAGS", ""),
                 started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+
+
+# ------------------------------------------------------------------ the whole sweep
+class Progress:
+    """Moves when chunks finish: trajectories/s, ETA, running converged fraction. A live line
+    on a terminal, plain log lines otherwise."""
+
+    def __init__(self, total: int, done: int, stream=None, every_s: float = 10.0):
+        self.total, self.done0, self.done = total, done, done
+        self.converged = 0
+        self.decided = 0
+        self.t0 = time.perf_counter()
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.every_s, self._last = every_s, 0.0
+
+    def update(self, rows: int, status: np.ndarray):
+        self.done += rows
+        self.converged += int(np.sum(status == Status.CONVERGED))
+        self.decided += int(np.sum(np.isin(status, (Status.CONVERGED, Status.BOUNDED, Status.DIVERGED))))
+        el = time.perf_counter() - self.t0
+        rate = (self.done - self.done0) / el if el > 0 else float("nan")
+        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+        frac = self.converged / self.decided if self.decided else float("nan")
+        msg = (f"{self.done}/{self.total} runs ({100 * self.done / self.total:5.1f} %)  "
+               f"{rate:8.1f} traj/s  ETA {eta:6.0f} s  converged {frac:5.1%} (this session)")
+        if self.tty:
+            width = 24
+            fill = int(width * self.done / self.total)
+            self.stream.write("\r[" + "#" * fill + "." * (width - fill) + "] " + msg)
+            if self.done >= self.total:
+                self.stream.write("\n")
+            self.stream.flush()
+        elif el - self._last >= self.every_s or self.done >= self.total:
+            self._last = el
+            print("jaxsync sweep: " + msg, file=self.stream, flush=True)
+
+
+def _choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric):
+    """Sweep-wide substeps for engine.substeps = auto: RK4 inside its accuracy regime for 90 %
+    of the gain points (closed-loop spectral radius at IC 0); the rest are confirmed at finer
+    steps by rule v2. Capped at MAX_AUTO_SUBSTEPS."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..integrate import choose_substeps
+    from ..simulate import closed_loop_rate
+    from . import spec as S
+
+    nG = S.n_gain_points(cfg)
+    take = np.unique(np.linspace(0, nG - 1, min(nG, 512)).round().astype(np.int64))
+    vals = S.gain_values(cfg, take)
+    V = np.stack([vals[p] for p in paths], axis=-1) if paths else np.zeros((take.size, 0))
+    problem, base, dtype = built.problem, built.gains, built.dtype
+
+    def rate(v):
+        gains = element_gains(base, pattern, dict(zip(paths, v)))
+        xi, _ = S.sample_ic(ic_spec, root_key, 0, built.p, built.n, dtype)
+        y0 = S.state_from_xi(problem.trajectory, xi, ic_spec.family)
+        return closed_loop_rate(problem, gains, y0, jnp.zeros((), dtype), built.controller)
+
+    rho = np.asarray(jax.jit(jax.vmap(rate))(jnp.asarray(V, dtype)))
+    rho = np.maximum(np.where(np.isfinite(rho), rho, 0.0), rho_fric)
+    return min(MAX_AUTO_SUBSTEPS, choose_substeps(built.dt, float(np.quantile(rho, 0.9))))
+
+
+#: cap of the automatic sweep-wide substep count (cost grows linearly with it).
+MAX_AUTO_SUBSTEPS = 64
+
+
+def _friction_rate(built) -> float:
+    from ..build import stiffness_estimate  # noqa: F401  (documented there)
+    from ..control import team_terms
+    from ..robots.friction import friction_lipschitz
+    import jax.numpy as jnp
+    L_f = np.asarray(friction_lipschitz(built.problem.plant.friction))
+    if not np.any(L_f > 0):
+        return 0.0
+    M = np.asarray(team_terms(built.problem.plant, built.y0.q).M)
+    return float(max(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M[i], np.diag(L_f[i])))))
+                     for i in range(M.shape[0])))
+
+
+def per_gain_theorem3(cfg, built, pattern):
+    """Theorem 3 margin and binding code at every gain point, from the CONTROLLER's model,
+    plus mu1* (or its eta0 -> 0 limit when eta0 is optimised) for the plot."""
+    import jax
+    import jax.numpy as jnp
+
+    from .. import bounds as B
+    from ..trajectory import velocity_bound
+    from . import spec as S
+
+    p = built.p
+    V_M = velocity_bound(built.problem.trajectory, cfg.base.simulation.T)
+    consts = B.team_model_constants(built.problem.model.robot, V_M, p=p)
+    bc = B.BoundConstants.from_model_constants(consts)
+    nG = S.n_gain_points(cfg)
+    rg = S.resolved_gains(cfg, np.arange(nG))
+    variant, eta0 = cfg.thm3.variant, cfg.thm3.eta0
+    Kpat = jnp.asarray(np.asarray(pattern))
+
+    def one(K_p, K_d, mu1, mu2, k):
+        return B.theorem3_margin(bc, dict(K_p=K_p, K_d=K_d, mu1=mu1, mu2=mu2, K=k * Kpat),
+                                 eta0=eta0, variant=variant)
+
+    margin, binding = jax.jit(jax.vmap(one))(*(jnp.asarray(rg[k]) for k in
+                                               ("K_p", "K_d", "mu1", "mu2", "coupling")))
+    base_K_d = np.asarray(cfg.base.gains.K_d, float) * np.ones(p)
+    Kb = float(cfg.base.gains.coupling) * np.asarray(pattern)
+    if eta0 is None:
+        mu1s = float(np.max(B.mu1_inf(bc, base_K_d, Kb, variant=variant)))
+        mu1_label = "mu1_inf (43) at eta0 -> 0"
+    else:
+        mu1s = float(np.max(B.mu1_star(bc, base_K_d, Kb, eta0=eta0, variant=variant)))
+        mu1_label = f"mu1* (43) at eta0 = {eta0}"
+    return (np.asarray(margin), np.asarray(binding).astype(np.int8), mu1s, mu1_label,
+            [c.to_dict() for c in consts])
+
+
+def run_sweep(cfg, out_dir: Path, *, argv=(), chunk_size=None, overwrite=False,
+              allow_large=False, max_points=2_000_000, plot=True, devices=None,
+              stream=None) -> int:
+    """Run (or resume) a sweep into ``out_dir``; returns the exit code (0 done, 130/143
+    interrupted). Raises ConfigError (exit 2) / StoreError (exit 2/3/75) for the CLI."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..build import build
+    from ..coupling import topology_pattern
+    from . import spec as S
+    from .store import GracefulInterrupt, SweepStore
+
+    stream = stream or sys.stderr
+    out_dir = Path(out_dir)
+    built = build(cfg.base)
+    S.check_size(cfg, allow_large=allow_large, max_points=max_points, substeps=built.substeps,
+                 out_dir=out_dir)
+    paths = tuple(a.path for a in cfg.axes)
+    cc = cfg.base.coupling
+    A = topology_pattern(cc.topology, built.p, cc.master, cc.matrix)
+    A = A[..., None] if A.ndim == 2 else A
+    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
+    ic_spec = cfg.initial
+    root_key = S.ic_root_key(ic_spec)
+    rho_fric = _friction_rate(built)
+    substeps = (_choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric)
+                if built.substeps_auto else built.substeps)
+    sweep_id = S.sweep_fingerprint(cfg)
+    N = S.n_total(cfg)
+    N_ic = S.n_ic(cfg)
+    if jax.process_count() > 1:
+        devices = devices or jax.local_devices()
+    prog = make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric,
+                              chunk_size or cfg.engine.chunk_size, devices)
+    C = prog.chunk_size
+    n_chunks = -(-N // C)
+    prov = provenance(sweep_id, argv, ic_spec.seed, cfg.base.simulation.precision)
+    prov.update(substeps=substeps, chunk_size=C, n_total=N, dt=built.dt, n_steps=built.n_steps)
+    store = SweepStore(out_dir, sweep_id, n_chunks, C, N)
+    worker = jax.process_count() > 1 and jax.process_index() > 0
+    if worker:
+        for _ in range(600):  # process 0 writes the config first
+            if (out_dir / "config.json").exists():
+                break
+            time.sleep(0.1)
+        store.open_worker()
+    else:
+        store.open(S.dump_sweep_yaml(cfg), S.config_dict(cfg), prov, overwrite=overwrite)
+    code = 0
+    try:
+        pending = store.pending()
+        if jax.process_count() > 1:
+            pending = [r for k, r in enumerate(pending) if k % jax.process_count() == jax.process_index()]
+        log.info("sweep %s: %d runs, %d pending chunks of %d, substeps %d, %d device(s)",
+                 sweep_id, N, len(pending), C, substeps, prog.n_devices)
+        print(f"jaxsync sweep {cfg.name}: {N} runs ({S.n_gain_points(cfg)} gain sets x {N_ic} "
+              f"ICs), {len(pending)} of {n_chunks} chunks to compute, {prog.n_devices} device(s), "
+              f"dt {built.dt:g} s x {substeps} substeps, T {cfg.base.simulation.T:g} s",
+              file=stream, flush=True)
+        progress = Progress(N, store.completed_count(), stream)
+        computed = 0
+        with GracefulInterrupt() as stop:
+            for g0, g1 in pending:
+                if stop.requested:
+                    break
+                g = np.arange(g0, g1, dtype=np.int64)
+                a, c = g // N_ic, g % N_ic
+                vals = S.gain_values(cfg, a)
+                V = (np.stack([vals[p] for p in paths], axis=-1) if paths
+                     else np.zeros((g.size, 0)))
+                out = compute_chunk(prog, V, c.astype(np.int32), substeps, built.dt, built.dtype)
+                arrays = {k: out[k].astype(dt) for k, dt in RESULT_FIELDS.items()}
+                store.write_chunk(g0, arrays)
+                computed += 1
+                progress.update(g1 - g0, arrays["status"])
+            if stop.requested:
+                code = stop.exit_code
+        log.info("chunks_computed=%d", computed)
+        if code:
+            print(f"jaxsync sweep: interrupted after the chunk in flight; {store.completed_count()}"
+                  f"/{N} runs are saved. Resume with: jaxsync "
+                  + " ".join(str(a) for a in (argv or ["sweep", "..."])), file=stream, flush=True)
+            return code
+        if worker or not store.complete:
+            return code
+        assemble(cfg, built, pattern, store, out_dir, substeps)
+    finally:
+        store.close()
+    print(f"jaxsync sweep: wrote {out_dir / 'results.nc'}", file=stream, flush=True)
+    if plot:
+        try:
+            from ..plots import plot_run_dir
+            for pth in plot_run_dir(out_dir):
+                print(f"jaxsync sweep: figure {pth}", file=stream, flush=True)
+        except ImportError:
+            pass
+    return code
+
+
+def assemble(cfg, built, pattern, store, out_dir: Path, substeps: int):
+    """Assemble verified chunks into results.nc with the per-gain Theorem 3 margin."""
+    from . import spec as S
+
+    margin, binding, mu1s, mu1_label, consts = per_gain_theorem3(cfg, built, pattern)
+    shape = S.grid_shape(cfg)
+    dims = list(S.dims(cfg))
+    gshape = shape[:-1]
+    coords = {}
+    if cfg.combine == "grid":
+        for ax in cfg.axes:
+            coords[ax.name] = (ax.name, np.asarray(ax.values),
+                               {"path": ax.path, "spacing": ax.spacing})
+    else:
+        for ax in cfg.axes:
+            coords[ax.name] = ("point", np.asarray(ax.values), {"path": ax.path, "spacing": ax.spacing})
+    coords["ic"] = ("ic", np.arange(S.n_ic(cfg)), {})
+    coords["ic_radius"] = ("ic", S.ic_radii(cfg.initial), {"units": "error-space units"})
+    per_gain = {"thm3_margin": margin.reshape(gshape), "thm3_binding": binding.reshape(gshape),
+                "outside_thm3": (margin <= 0).reshape(gshape)}
+    g = cfg.base.gains
+    status = store.load_all()["status"]
+    counts = {Status(int(k)).name: int(v) for k, v in zip(*np.unique(status, return_counts=True))}
+    attrs = dict(sweep_id=S.sweep_fingerprint(cfg), config_yaml=S.dump_sweep_yaml(cfg),
+                 status_names=json.dumps({int(s): s.name for s in Status}),
+                 thm3_variant=cfg.thm3.variant, thm3_eta0=json.dumps(cfg.thm3.eta0),
+                 thm3_mu1_star=mu1s, thm3_mu1_label=mu1_label,
+                 model_constants=json.dumps(consts),
+                 base_gains=json.dumps(dict(K_p=g.K_p, K_d=g.K_d, mu1=g.mu1, mu2=g.mu2,
+                                            coupling=g.coupling, topology=cfg.base.coupling.topology)),
+                 ic_family=cfg.initial.family, horizon=float(cfg.base.simulation.T),
+                 dt=float(built.dt), substeps=int(substeps), status_counts=json.dumps(counts),
+                 provenance=(out_dir / "provenance.json").read_text())
+    store.update_provenance({"status_counts": counts,
+                             "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    store.assemble_netcdf(out_dir / "results.nc", dims, shape, coords, per_gain, attrs)

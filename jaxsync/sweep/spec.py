@@ -47,8 +47,9 @@ Semantics
 - Index space (see ``jaxsync.sweep``): gain index a (lexicographic over the axes, first axis
   outermost; zip: the same index into every axis), initial-condition index
   c = r_idx * count + d_idx, global index g = a * n_ic + c.
-- Initial conditions: ``sample_ic`` draws IC c from ``fold_in(root_key, c)``, so an IC does not
-  depend on chunking or devices (RELIABILITY E3), and every gain set sees the same ICs.
+- Initial conditions: ``sample_ic`` draws the direction of IC c = r_idx * count + d_idx from
+  ``fold_in(root_key, d_idx)``, so an IC does not depend on chunking or devices (RELIABILITY
+  E3), every gain set sees the same ICs, and every radius the same directions.
 
 CLI overrides (``load_sweep_config(path, overrides)``) use the config module's strict rules:
 ``initial.count=4``, ``combine=zip``, ``axes.gains.mu1.geomspace=[10,100,4]`` (replaces that
@@ -676,7 +677,8 @@ def sample_ic(spec: InitialSpec, root_key, c, p: int, n: int, dtype, q_dot_d0=No
     """The initial condition with index c: (xi, radius).
 
     xi: (4, p, n) blocks (e, e_dot, q_tilde, z) [rad, rad/s]; radius: () of ``dtype``. The
-    key is ``fold_in(root_key, c)``, so IC c is the same however the indices are chunked.
+    direction of IC c = r_idx * count + d_idx is drawn from ``fold_in(root_key, d_idx)``: the
+    same however the indices are chunked, and the same direction at every radius.
     - full: a direction uniform on the unit sphere of R^{4pn} (a normalised Gaussian), each
       block times its nominal scale, times the radius (so ||xi / scale|| = radius).
     - realistic (THEORY §8 (a): q_hat(0) = q(0), v_hat(0) = 0): (e, e_dot) uniform on the unit
@@ -688,9 +690,11 @@ def sample_ic(spec: InitialSpec, root_key, c, p: int, n: int, dtype, q_dot_d0=No
     import jax
     import jax.numpy as jnp
 
-    r_idx, _ = ic_radius_direction(spec, c)
+    r_idx, d_idx = ic_radius_direction(spec, c)
     radius = jnp.asarray(spec.radii, dtype)[r_idx]
-    key = jax.random.fold_in(root_key, c)
+    # Keyed by the DIRECTION index: every radius reuses the same directions, so the grid
+    # gives the converged fraction per direction and radius (THEORY §8 step 5, critical radii).
+    key = jax.random.fold_in(root_key, d_idx)
     sc = spec.scale
     if spec.family == "full":
         g = jax.random.normal(key, (4, p, n), dtype)

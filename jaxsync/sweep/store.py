@@ -422,6 +422,14 @@ class SweepStore:
             raise
         return self
 
+    def open_worker(self) -> "SweepStore":
+        """Attach as a multi-host worker (a ``jax.distributed`` process other than 0): process
+        0 holds the lock and wrote the config; a worker only writes its own chunks (atomically,
+        disjoint ranges) and never touches config, provenance or the lock."""
+        self.open_readonly()
+        self._mode = "write"
+        return self
+
     def close(self) -> None:
         """Log the close in the manifest and release the lock. Idempotent."""
         if self._mode == "write":
