@@ -1,0 +1,57 @@
+"""Regenerate the README gallery: `python -m jaxsync.gallery [WORK_DIR]`.
+
+Runs the three studies from scratch (quickstart μ1 × μ2 map, the critical-radius scaling study,
+the Fig. 3 analogue) into WORK_DIR (default runs/gallery) and copies their key figures and numbers
+into sweeps/gallery/, which the README shows. Takes a few minutes on 2 CPU cores.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+GALLERY = ROOT / "sweeps" / "gallery"
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    work = Path(argv[0]) if argv else Path("runs") / "gallery"
+    from .cli import _default_cpu_devices, _setup_jax, main as cli_main
+    _default_cpu_devices()
+    _setup_jax()
+    GALLERY.mkdir(parents=True, exist_ok=True)
+    numbers = {}
+
+    qs = work / "quickstart"
+    rc = cli_main(["sweep", str(ROOT / "sweeps" / "quickstart.yaml"), "-o", str(qs), "--overwrite"])
+    if rc:
+        return rc
+    shutil.copy(qs / "figures" / "heatmap_converged_fraction_mu1_mu2.png",
+                GALLERY / "quickstart_heatmap.png")
+    import xarray as xr
+    with xr.open_dataset(qs / "results.nc") as ds:
+        numbers["quickstart"] = {"status_counts": json.loads(ds.attrs["status_counts"]),
+                                 "outside_thm3_gain_points": int(ds["outside_thm3"].sum()),
+                                 "gain_points": int(ds["outside_thm3"].size)}
+
+    from .sweep.radius import radius_study
+    rs = work / "radius_scaling"
+    res = radius_study(ROOT / "sweeps" / "radius_scaling.yaml", rs)
+    figs = sorted((rs / "figures").glob("*.png"))
+    if figs:
+        shutil.copy(figs[0], GALLERY / "radius_scaling.png")
+    numbers["radius_scaling"] = res.summary() if hasattr(res, "summary") else str(res.table())
+
+    from .paper_fig3 import run_fig3
+    f3 = run_fig3(work / "fig3")
+    shutil.copy(work / "fig3" / "fig3.png", GALLERY / "fig3.png")
+    numbers["fig3"] = f3
+    (GALLERY / "numbers.json").write_text(json.dumps(numbers, indent=2, default=str))
+    print(f"gallery written to {GALLERY}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
