@@ -1,0 +1,669 @@
+"""The sweep engine end to end (RELIABILITY §4 B7, B12, C1-C4, C9, C14, E1, E2 and the CLI exit
+codes of §3), on a tiny sweep (tests/data/sweep_tiny.yaml: 3 x 3 (mu1, mu2) gain sets x 4 ICs,
+T = 1 s, dt = 2 ms, fixed substeps).
+
+Cost control (CI: 2 cores, this file <= 4 min): few distinct compiled chunk programs.
+- In-process runs use one device (jax is imported by conftest before any XLA_FLAGS) and chunk
+  size 7 (the fixture's ``engine.chunk_size``), except the E1 chunk sizes 1 and 64. Axis values
+  and the RK4 substep count are traced, so every in-process run with the fixture's IC family
+  and horizon reuses the one chunk-7 executable (persistent cache).
+- Subprocess runs (``python -m jaxsync sweep``) use ``--chunk-size 7`` and
+  ``--xla_force_host_platform_device_count=1``: the device-count flag is not part of jax's
+  persistent-cache key, so they load the in-process executable. E2's 4-device run (chunk 7
+  rounded up to 8 by the engine) is the only other chunk program. E2 runs the fixture itself
+  (with its rule-v2 confirmations); kills and signals run the KILL variant: 6 x 2 gain sets x
+  4 ICs = 48 runs at 8 substeps (7 chunks of ~0.3 s, slow enough to land a kill between
+  chunks; no confirmations).
+
+Findings (reported to the lead, see the xfail reasons): on CPU the results are bitwise equal
+across chunk sizes 2..8, but NOT bitwise (i) between a chunk and a loop of single runs (B7),
+(ii) between chunk size 1 (per-device batch 1) and larger chunks, nor for h_rho between chunks
+<= 8 and >= 16 (E1), (iii) between 1 and 4 devices (E2). The differences are a few ulps that
+grow along the trajectory (measured <= 2e-11 relative); status codes are identical. The
+passing tests check statuses exactly and floats to LAYOUT_RTOL; the strict xfails pin the
+bitwise contract so that they flip when the engine is fixed.
+"""
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+import random
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsync.build import build
+from jaxsync.cli import main
+from jaxsync.coupling import topology_pattern
+from jaxsync.metrics import Status
+from jaxsync.simulate import simulate
+from jaxsync.sweep import engine as E
+from jaxsync.sweep import spec as S
+from jaxsync.sweep.engine import RESULT_FIELDS, compute_chunk, element_gains, make_chunk_program
+from jaxsync.sweep.store import SweepStore, open_results, read_manifest
+
+ROOT = Path(__file__).resolve().parents[1]
+SWEEP = ROOT / "tests" / "data" / "sweep_tiny.yaml"
+BASE = ROOT / "configs" / "pelican_pair.yaml"
+
+REF_CHUNK = 7                      # the fixture's engine.chunk_size: the one in-process shape
+N_REF = 36                         # 3 x 3 gain sets x 4 ICs -> 6 chunks of 7, the last 1 row
+SUB_CHUNK = REF_CHUNK              # shares the in-process executable (1 device)
+KILL_OV = ["axes.gains.mu1.geomspace=[10,100,6]", "axes.gains.mu2.list=[1000,1.0e+5]",
+           "engine.substeps=8"]
+N_KILL = 48                        # 6 x 2 gain sets x 4 ICs -> 7 chunks of 7 (the last 6)
+N_KILL_CHUNKS = -(-N_KILL // SUB_CHUNK)
+
+#: per-run fields that are codes/counts: always compared exactly.
+EXACT_FIELDS = ("status", "confirmed", "substeps")
+#: relative tolerance for float results across batch layouts (chunk size, device count, vmap
+#: vs a single run), where they are not bitwise. The layouts round differently by an ulp here
+#: and there and the trajectory amplifies it with the number of RK4 steps. Measured on the
+#: 2-core CPU: <= 5e-12 (chunk 1 vs 7; vmap vs single runs), <= 7e-12 (1 vs 4 devices), up
+#: to 2e-11 for rows confirmed at 32 substeps (16000 RK4 steps), <= 2e-15 (h_rho, chunk 64
+#: vs 7). 1e-9 leaves a >= 50x margin and is 1e7 below rule v2's METRIC_RTOL (1 %).
+LAYOUT_RTOL = 1e-9
+#: absolute floor for values that are ~0 (decay_rate differences near 0, last_above at 0).
+LAYOUT_ATOL = 1e-300
+
+
+# ------------------------------------------------------------------------------ helpers
+
+class _ListHandler(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.messages: list[str] = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+def run_cli(*args):
+    """In-process ``jaxsync sweep ...``: (exit code, stdout, stderr)."""
+    so, se = io.StringIO(), io.StringIO()
+    with redirect_stdout(so), redirect_stderr(se):
+        rc = main(["sweep", *(str(a) for a in args)])
+    return rc, so.getvalue(), se.getvalue()
+
+
+def per_run(out) -> dict:
+    """The per-run arrays of out/results.nc, flattened to global-index order (g = a n_ic + c;
+    the (axes..., ic) layout is C order over the same lexicographic index)."""
+    ds = open_results(Path(out) / "results.nc")
+    return {k: np.asarray(ds[k].values).reshape(-1) for k in RESULT_FIELDS}
+
+
+def assert_bitwise(a: dict, b: dict, fields=RESULT_FIELDS):
+    bad = [k for k in fields if a[k].dtype != b[k].dtype or a[k].tobytes() != b[k].tobytes()]
+    assert not bad, f"not bitwise equal: {bad}"
+
+
+def assert_layout_close(a: dict, b: dict, fields=RESULT_FIELDS, rtol=LAYOUT_RTOL):
+    """Codes exactly; floats to ``rtol`` with NaN/inf in the same places."""
+    for k in fields:
+        if k in EXACT_FIELDS:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        else:
+            np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=LAYOUT_ATOL, equal_nan=True,
+                                       err_msg=k)
+
+
+def sub_env(n_devices: int) -> dict:
+    env = dict(os.environ)
+    env.pop("JAXSYNC_DEVICES", None)
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={n_devices}"
+    return env
+
+
+def sub_cmd(out, overrides=KILL_OV):
+    return [sys.executable, "-m", "jaxsync", "sweep", str(SWEEP), *overrides, "-o", str(out),
+            "--chunk-size", str(SUB_CHUNK), "--no-plot"]
+
+
+def run_sub(out, n_devices, overrides=KILL_OV, n_runs=N_KILL):
+    """An uninterrupted subprocess run: its per-run arrays."""
+    p = subprocess.run(sub_cmd(out, overrides), env=sub_env(n_devices), cwd=ROOT,
+                       capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert f"{n_runs} runs" in p.stderr and f"{n_devices} device(s)" in p.stderr, p.stderr
+    prov = json.loads((Path(out) / "provenance.json").read_text())
+    # the engine rounds the chunk size up to a multiple of the device count (7 -> 8 on 4)
+    assert prov["device_count"] == n_devices
+    assert prov["chunk_size"] == -(-SUB_CHUNK // n_devices) * n_devices
+    return per_run(out)
+
+
+def chunk_files(out) -> list[Path]:
+    d = Path(out) / "chunks"
+    return sorted(d.glob("chunk_*.npz")) if d.is_dir() else []
+
+
+def wait_for_new_chunk(p, out, n_before: int, timeout: float = 120.0):
+    """Poll out/chunks until more than ``n_before`` chunk files exist (or the process ends)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if len(chunk_files(out)) > n_before:
+            return True
+        if p.poll() is not None:
+            return False
+        time.sleep(0.005)
+    raise AssertionError("no chunk file appeared in time")
+
+
+def covered_idx(out) -> np.ndarray:
+    idx = []
+    for f in chunk_files(out):
+        with np.load(f) as z:
+            idx.append(z["idx"])
+    return np.sort(np.concatenate(idx)) if idx else np.zeros(0, np.int64)
+
+
+def chunk_events(out):
+    return [(r["g0"], r["g1"]) for r in read_manifest(Path(out) / "manifest.jsonl")
+            if r.get("event") == "chunk"]
+
+
+def engine_inputs(cfg):
+    """What run_sweep builds before make_chunk_program (same closure -> same executable)."""
+    built = build(cfg.base)
+    cc = cfg.base.coupling
+    A = topology_pattern(cc.topology, built.p, cc.master, cc.matrix)
+    A = A[..., None] if A.ndim == 2 else A
+    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
+    paths = tuple(a.path for a in cfg.axes)
+    key = S.ic_root_key(cfg.initial)
+    return SimpleNamespace(built=built, pattern=pattern, paths=paths, key=key,
+                           rho_fric=E._friction_rate(built))
+
+
+# ------------------------------------------------------------------------------ fixtures
+
+@pytest.fixture(scope="module")
+def ref(tmp_path_factory):
+    """The in-process reference run (chunk 7, 1 device), with the chunk program's compile log
+    captured (C14)."""
+    out = tmp_path_factory.mktemp("ref") / "out"
+    h = _ListHandler()
+    loggers = [logging.getLogger(n) for n in ("jax._src.interpreters.pxla", "jax._src.dispatch")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.addHandler(h)
+        lg.setLevel(logging.DEBUG)
+    try:
+        rc, _, err = run_cli(SWEEP, "-o", out, "--chunk-size", REF_CHUNK, "--no-plot")
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.removeHandler(h)
+            lg.setLevel(lv)
+    assert rc == 0, err
+    return SimpleNamespace(out=out, arrays=per_run(out), log=h.messages, stderr=err,
+                           ds=open_results(out / "results.nc"))
+
+
+@pytest.fixture(scope="module")
+def devices(tmp_path_factory):
+    """E2: the fixture sweep (with its confirmations) in subprocesses on 1 and 4 devices."""
+    d = tmp_path_factory.mktemp("devices")
+    return {n: run_sub(d / f"dev{n}", n, overrides=(), n_runs=N_REF) for n in (1, 4)}
+
+
+@pytest.fixture(scope="module")
+def kill_ref(tmp_path_factory):
+    """The uninterrupted KILL-variant run (1 device, chunk 7): reference of C1-C3."""
+    return run_sub(tmp_path_factory.mktemp("kill_ref") / "out", 1)
+
+
+@pytest.fixture(scope="module")
+def layouts(ref, tmp_path_factory):
+    """E1: the reference sweep again with chunk sizes 1 and 64 (in-process, 1 device)."""
+    res = {REF_CHUNK: ref.arrays}
+    for cs in (1, 64):
+        out = tmp_path_factory.mktemp(f"cs{cs}") / "out"
+        rc, _, err = run_cli(SWEEP, "-o", out, "--chunk-size", cs, "--no-plot")
+        assert rc == 0, err
+        assert f"{-(-N_REF // cs)} of {-(-N_REF // cs)} chunks to compute" in err
+        res[cs] = per_run(out)
+    return res
+
+
+@pytest.fixture(scope="module")
+def loop_runs(ref):
+    """B7: every reference row recomputed as a single (unbatched) run, one by one.
+
+    The single run is the engine's per-element computation (element_gains, sample_ic,
+    state_from_xi, simulate with a traced substep count) under one jit, without vmap: so only
+    batching differs. (``simulate_jit`` takes substeps as a static argument, which compiles a
+    different loop, and eager ``sample_ic`` rounds differently from the fused one, so it
+    would test more than B7's vmap-vs-loop claim; measured: it differs by ~1 ulp in s_c0.)"""
+    cfg = S.load_sweep_config(SWEEP)
+    ei = engine_inputs(cfg)
+    b = ei.built
+
+    @jax.jit
+    def single(v, c, substeps):
+        gains = element_gains(b.gains, ei.pattern, dict(zip(ei.paths, v)))
+        xi, _ = S.sample_ic(cfg.initial, ei.key, c, b.p, b.n, b.dtype)
+        y0 = S.state_from_xi(b.problem.trajectory, xi, cfg.initial.family)
+        m, _ = simulate(b.problem, gains, y0, b.dt, b.thresholds, controller=b.controller,
+                        n_steps=b.n_steps, substeps=substeps)
+        return dict(status=m["status"], peak_s_c=m["peak_s_c"], final_s_c=m["final_s_c"],
+                    s_c0=m["s_c0"], window_max=m["window_max"], decay_rate=m["decay_rate"],
+                    ise=m["ise"], peak_tau=jnp.max(m["peak_tau"]),
+                    final_e=jnp.max(m["final_e"]), peak_e_pair=jnp.max(m["peak_e_pair"]),
+                    t_fail=m["t_fail"], last_above=m["last_above"])
+
+    n_ic = S.n_ic(cfg)
+    rows = []
+    for g in range(N_REF):
+        a, c = divmod(g, n_ic)
+        vals = S.gain_values(cfg, np.array([a]))
+        v = jnp.asarray([vals[p][0] for p in ei.paths], b.dtype)
+        # the substeps the stored metrics were computed with (confirmed rows: h1/2)
+        sub = jnp.int32(ref.arrays["substeps"][g])
+        rows.append({k: np.asarray(x) for k, x in single(v, jnp.int32(c), sub).items()})
+    return {k: np.stack([r[k] for r in rows]).astype(RESULT_FIELDS[k]) for k in rows[0]}
+
+
+# ------------------------------------------------------------------------------ B7
+
+B7_FIELDS = ("peak_s_c", "final_s_c", "s_c0", "window_max", "decay_rate", "ise", "peak_tau",
+             "final_e", "peak_e_pair", "t_fail", "last_above")
+
+
+def test_b7_chunk_equals_loop_of_single_runs(ref, loop_runs):
+    r, lp = ref.arrays, loop_runs
+    unconfirmed = r["confirmed"] == 0
+    assert unconfirmed.any() and (~unconfirmed).any()        # both kinds of rows are checked
+    # Status: exactly equal where the stored status is the main run's own (confirmed rows
+    # store the rule-v2 verdict of three runs; their metrics are those of the h1/2 run).
+    np.testing.assert_array_equal(r["status"][unconfirmed], lp["status"][unconfirmed])
+    # Floats: LAYOUT_RTOL (not bitwise: see test_b7_bitwise and the module docstring).
+    assert_layout_close(r, lp, B7_FIELDS)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "RELIABILITY B7 bitwise (vmap(sim)(batch) == [sim(x) for x in batch]) fails for the real "
+    "model on CPU: jit(shard_map(vmap(element))) and jit(element) round differently (peak_s_c, "
+    "final_s_c, window_max, ise, final_e, peak_e_pair; <= 5e-12 rel); statuses and s_c0 agree"))
+def test_b7_bitwise(ref, loop_runs):
+    assert_bitwise(ref.arrays, loop_runs, B7_FIELDS)
+
+
+# ------------------------------------------------------------------------------ E1 / E2
+
+def test_e1_chunk_sizes_1_7_64(layouts, devices):
+    for cs in (1, 64):
+        assert_layout_close(layouts[REF_CHUNK], layouts[cs])
+    # what does hold bitwise: the same layout in-process and in a subprocess
+    assert_bitwise(layouts[REF_CHUNK], devices[1])
+
+
+@pytest.mark.parametrize("cs", [
+    pytest.param(1, marks=pytest.mark.xfail(strict=True, reason=(
+        "RELIABILITY E1 bitwise fails for chunk size 1 (per-device batch 1): vs chunk 7, "
+        "peak_s_c/final_s_c/window_max/ise/final_e/peak_e_pair/h_rho differ (<= 5e-12 rel); "
+        "XLA drops the size-1 batch dim and compiles another program"))),
+    pytest.param(64, marks=pytest.mark.xfail(strict=True, reason=(
+        "RELIABILITY E1 bitwise fails for chunk size 64: vs chunk 7, h_rho differs (<= 2e-15 "
+        "rel): the batched 16x16 matmuls of _linalg.spectral_radius round differently for "
+        "batches >= 16; chunk sizes 2..8 agree bitwise"))),
+])
+def test_e1_bitwise(layouts, cs):
+    assert_bitwise(layouts[REF_CHUNK], layouts[cs])
+
+
+def test_e2_one_vs_four_devices(devices):
+    assert (devices[1]["confirmed"] == 1).any()                 # the confirmation path too
+    assert_layout_close(devices[1], devices[4])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "RELIABILITY E2 bitwise 1 vs 4 host devices fails: the shard_map program compiled for 4 "
+    "devices (per-device batch 2) rounds differently from the 1-device one (peak_s_c, "
+    "final_s_c, window_max, ise, final_e, peak_e_pair, h_rho; <= 7e-12 rel), although one "
+    "device at batch 2 and 8 agree bitwise"))
+def test_e2_bitwise(devices):
+    assert_bitwise(devices[1], devices[4])
+
+
+# ------------------------------------------------------------------------------ C14
+
+def test_c14_one_compile_padded_last_chunk_and_confirmations(ref):
+    compiles = [m for m in ref.log if m.startswith("Compiling jit(element)")]
+    finished = [m for m in ref.log if m.startswith("Finished XLA compilation of jit(element)")]
+    # 6 chunks (5 x 7 rows and a last one of 1 row, padded to 7) and confirmation batches
+    # with other substep counts (mu2 = 1e5 and 4e6 rows): one lowering and one compilation
+    # (a persistent-cache hit or not) for the whole sweep.
+    assert len(compiles) == 1, compiles
+    assert len(finished) == 1, finished
+    assert "[7,2]" in compiles[0]                              # (chunk, n_axes) swept values
+    r = ref.arrays
+    assert r["confirmed"].sum() > 0 and set(np.unique(r["substeps"])) > {1}
+    # padded rows never appear: the dataset has exactly the grid, the last chunk file the
+    # remaining row, and the chunk files cover 0..35 once.
+    ds = ref.ds
+    assert ds.attrs["n_runs"] == N_REF and ds.attrs["complete"] == 1
+    assert ds["status"].shape == (3, 3, 4)
+    files = chunk_files(ref.out)
+    assert len(files) == 6 and files[-1].name == "chunk_000000035_000000036.npz"
+    with np.load(files[-1]) as z:
+        assert all(z[k].shape == (1,) for k in RESULT_FIELDS) and z["idx"].tolist() == [35]
+    assert np.array_equal(covered_idx(ref.out), np.arange(N_REF))
+    assert sum(json.loads(ds.attrs["status_counts"]).values()) == N_REF
+
+
+# ------------------------------------------------------------------------------ B12
+
+#: B12 fault rows (mu1, mu2) and the status each must get. h = dt = 2 ms, 1 substep.
+FAULTS = {
+    # NaN gain: bad data, contained, never confirmed
+    (np.nan, 1000.0): Status.NONFINITE_INPUT,
+    (10.0, np.inf): Status.NONFINITE_INPUT,
+    # destabilising observer gain: s^2 - 20 s + 1000 has Re(lambda) = +10 /s at every h
+    (-20.0, 1000.0): Status.DIVERGED,
+    # stable controller, step too large: h sqrt(mu2) = 4 > 2.83 (RK4 limit on the imaginary
+    # axis) -> blow-up at h, bounded at both finer steps: INTEGRATOR_UNSTABLE, never DIVERGED
+    (30.0, 4.0e6): Status.INTEGRATOR_UNSTABLE,
+    # B8's overdamped case (mu1, mu2, dt) = (2000, 1e4, 2e-3): h mu1 = 4 > 2.79
+    (2000.0, 1.0e4): Status.INTEGRATOR_UNSTABLE,
+    # h rho = 2.75: inside RK4's stability region, outside its accuracy regime; peak ||s_c||
+    # changes by more than METRIC_RTOL = 1 % at the finer steps
+    (30.0, 1.5e6): Status.UNDER_RESOLVED,
+    # blows up at h and would need > MAX_CONFIRM_SUBSTEPS to confirm: UNDECIDED, not DIVERGED
+    (30.0, 1.0e12): Status.UNDECIDED,
+}
+CLEAN = [(10.0, 1000.0), (31.6, 1.0e5), (100.0, 1000.0), (10.0, 1.0e5), (100.0, 1.0e5),
+         (31.6, 1000.0), (56.0, 3000.0)]
+
+
+def test_b12_containment_of_injected_faults():
+    cfg = S.load_sweep_config(SWEEP)
+    ei = engine_inputs(cfg)
+    b = ei.built
+    prog = make_chunk_program(b, ei.pattern, ei.paths, cfg.initial, ei.key, ei.rho_fric,
+                              REF_CHUNK)
+    faults = list(FAULTS.items())
+    # two chunks of 7 rows: faults at fixed positions, clean rows elsewhere
+    n = 2 * REF_CHUNK
+    fault_pos = [1, 3, 5, 6, 7, 9, 12]
+    vals = np.array([CLEAN[k % len(CLEAN)] for k in range(n)], float)
+    clean_vals = vals.copy()
+    for pos, (v, _) in zip(fault_pos, faults):
+        vals[pos] = v
+    c = (np.arange(n) % S.n_ic(cfg)).astype(np.int32)
+
+    def run(V):
+        outs = [compute_chunk(prog, V[s:s + REF_CHUNK], c[s:s + REF_CHUNK], b.substeps, b.dt,
+                              b.dtype) for s in range(0, n, REF_CHUNK)]
+        return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+
+    dirty, clean = run(vals), run(clean_vals)
+    is_fault = np.zeros(n, bool)
+    is_fault[fault_pos] = True
+    # (ii) each injected row gets its code (RELIABILITY §0 item 3 / §3 rule v2)
+    got = [(k, Status(int(dirty["status"][p])).name) for p, (k, _) in zip(fault_pos, faults)]
+    want = [(k, st.name) for k, st in faults]
+    assert got == want, got
+    for pos, (_, st) in zip(fault_pos, faults):
+        t_fail = dirty["t_fail"][pos]
+        if st == Status.DIVERGED:
+            assert 0 < t_fail < cfg.base.simulation.T           # when it blew up (h1/2 run)
+        if st == Status.NONFINITE_INPUT:
+            assert dirty["confirmed"][pos] == 0                # bad data is never rerun
+        if st in (Status.INTEGRATOR_UNSTABLE, Status.UNDER_RESOLVED):
+            assert dirty["confirmed"][pos] == 1 and np.isinf(t_fail)  # h1/2 run is bounded
+    # (ii) the clean rows are not flagged as anything bad ...
+    assert np.all(np.isin(clean["status"], (Status.CONVERGED, Status.BOUNDED)))
+    # (i) ... and every other row is bitwise identical to the clean batch (shared chunks and
+    # shared confirmation batches included)
+    for k in list(RESULT_FIELDS) + ["rho"]:
+        a, bb = dirty[k][~is_fault], clean[k][~is_fault]
+        assert a.tobytes() == bb.tobytes(), k
+    # padded rows are never returned
+    assert all(len(v) == n for v in dirty.values())
+
+
+# ------------------------------------------------------------------------------ C3 / E4
+
+def test_c3_kill9_twice_then_resume_bitwise(kill_ref, tmp_path):
+    rng = random.Random(20260213)
+    out = tmp_path / "out"
+    done_after = []
+    for _ in range(2):
+        n0 = len(chunk_files(out))
+        p = subprocess.Popen(sub_cmd(out), env=sub_env(1), cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+        try:
+            assert wait_for_new_chunk(p, out, n0), p.communicate()[1][-2000:]
+            time.sleep(rng.uniform(0.0, 0.25))     # a random moment after a new chunk
+            p.kill()
+        finally:
+            p.communicate(timeout=60)
+        assert p.returncode == -signal.SIGKILL     # it was still running
+        done_after.append(len(covered_idx(out)))
+    assert 0 < done_after[0] < N_KILL               # the first kill landed between chunks
+    assert not (out / "results.nc").exists()
+    p = subprocess.run(sub_cmd(out), env=sub_env(1), cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    # no chunk lost or duplicated; verified chunks never recomputed
+    assert np.array_equal(covered_idx(out), np.arange(N_KILL))
+    ev = chunk_events(out)
+    assert len(ev) == len(set(ev)) and len(ev) <= N_KILL_CHUNKS, ev
+    with SweepStore(out, json.loads((out / "config.json").read_text())["sweep_id"],
+                    N_KILL_CHUNKS, SUB_CHUNK, N_KILL).open_readonly() as st:
+        assert st.complete and not st.corrupt
+        flat = st.load_all()
+    assert not [f for f in out.rglob("*") if ".tmp" in f.name]
+    # bitwise equal to the uninterrupted run (same layout: 1 device, chunk 7)
+    assert_bitwise(per_run(out), kill_ref)
+    assert_bitwise({k: flat[k] for k in RESULT_FIELDS}, kill_ref)
+
+
+# ------------------------------------------------------------------------------ C1 / C2
+
+def _interrupt_after_a_new_chunk(out, sig):
+    """Start a KILL-variant run, send ``sig`` once a new chunk file appears; (exit code, stderr,
+    seconds from the signal to the exit)."""
+    n0 = len(chunk_files(out))
+    p = subprocess.Popen(sub_cmd(out), env=sub_env(1), cwd=ROOT, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_new_chunk(p, out, n0), "the run ended before a new chunk appeared"
+        t0 = time.time()
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=60)
+        return p.returncode, err, time.time() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+
+
+def test_c1_c2_sigint_then_sigterm_then_resume(kill_ref, tmp_path):
+    """SIGINT (130), then a resumed run SIGTERMed (143), then a run to completion."""
+    out = tmp_path / "out"
+    done = [0]
+    for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
+        rc, err, dt = _interrupt_after_a_new_chunk(out, sig)
+        assert rc == code, err[-3000:]
+        # the stop waits for the chunk in flight only (~0.3 s here; the bound is CI slack)
+        assert dt < 10
+        assert "interrupted after the chunk in flight" in err
+        assert f"Resume with: jaxsync sweep {SWEEP} " in err
+        n = len(covered_idx(out))
+        assert done[-1] < n < N_KILL                              # progress, and it stopped
+        done.append(n)
+        assert not (out / "results.nc").exists()
+        assert not [f for f in out.rglob("*") if ".tmp" in f.name]   # no partial chunk
+        assert [r["event"] for r in read_manifest(out / "manifest.jsonl")][-1] == "close"
+    # resume in-process (same executable as the subprocesses): completes, bitwise equal to
+    # the uninterrupted run (E4)
+    rc, _, err = run_cli(SWEEP, *KILL_OV, "-o", out, "--chunk-size", SUB_CHUNK, "--no-plot")
+    assert rc == 0, err
+    assert f"{N_KILL_CHUNKS - done[-1] // SUB_CHUNK} of {N_KILL_CHUNKS} chunks" in err
+    assert np.array_equal(covered_idx(out), np.arange(N_KILL))
+    ev = chunk_events(out)
+    assert len(ev) == len(set(ev)) == N_KILL_CHUNKS              # nothing computed twice
+    assert_bitwise(per_run(out), kill_ref)
+
+
+# ------------------------------------------------------------------------------ C4
+
+def test_c4_flipped_byte_detected_and_recomputed(ref, tmp_path, caplog):
+    out = tmp_path / "out"
+    shutil.copytree(ref.out, out)
+    victim = out / "chunks" / "chunk_000000007_000000014.npz"
+    # Flip a byte inside the peak_s_c payload (a flip in a zip header field zipfile ignores,
+    # e.g. a member's local mod date, leaves the data intact: test_store covers that case).
+    data = bytearray(victim.read_bytes())
+    with np.load(victim) as z:
+        payload = z["peak_s_c"].tobytes()
+    off = bytes(data).find(payload)
+    assert off > 0 and bytes(data).count(payload) == 1
+    data[off + len(payload) // 2] ^= 0x5A
+    victim.write_bytes(bytes(data))
+    (out / "results.nc").unlink()
+    caplog.set_level(logging.INFO, logger="jaxsync")
+    rc, _, err = run_cli(SWEEP, "-o", out, "--no-plot")          # engine.chunk_size = 7
+    assert rc == 0, err
+    assert "1 of 6 chunks to compute" in err
+    assert any("corrupt chunk file" in r.getMessage() and victim.name in r.getMessage()
+               and r.levelno == logging.WARNING for r in caplog.records)
+    assert any(r.getMessage() == "chunks_computed=1" for r in caplog.records)
+    assert [f.name.split(".npz")[0] for f in (out / ".corrupt").iterdir()] == [victim.stem]
+    assert any(r.get("event") == "corrupt" for r in read_manifest(out / "manifest.jsonl"))
+    assert_bitwise(per_run(out), ref.arrays)
+
+
+# ------------------------------------------------------------------------------ C9
+
+HOLDER = r"""
+import json, sys, time
+from pathlib import Path
+from jaxsync.sweep.store import SweepStore
+out = Path(sys.argv[1])
+cfg = json.loads((out / "config.json").read_text())
+n, cs = cfg["n_total"], int(sys.argv[2])
+st = SweepStore(out, cfg["sweep_id"], -(-n // cs), cs, n)
+st.open((out / "resolved_config.yaml").read_text(), cfg["config"], {"holder": True})
+print("HOLDING", flush=True)
+time.sleep(300)
+"""
+
+
+def test_c9_second_run_on_locked_folder_exits_75(ref, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(ref.out, out)
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(out), str(REF_CHUNK)],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "HOLDING", holder.stderr.read()
+        rc, _, err = run_cli(SWEEP, "-o", out, "--no-plot")
+        assert rc == 75, err
+        line = err.strip()
+        assert "\n" not in line and "Traceback" not in line
+        assert f"locked by pid {holder.pid}" in line and "since" in line
+    finally:
+        holder.kill()
+        holder.communicate(timeout=30)
+    # kill -9 of the holder frees the flock: the rerun assembles the finished sweep
+    (out / "results.nc").unlink()
+    rc, _, err = run_cli(SWEEP, "-o", out, "--no-plot")
+    assert rc == 0, err
+    assert "0 of 6 chunks to compute" in err
+    assert_bitwise(per_run(out), ref.arrays)
+
+
+# ------------------------------------------------------------------------------ C7 changed config
+
+def test_changed_axis_refused_with_diff_then_overwrite(ref, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(ref.out, out)
+    new_axis = "axes.gains.mu1={list: [10, 20]}"
+    rc, _, err = run_cli(SWEEP, new_axis, "-o", out, "--no-plot")
+    assert rc == 2, err
+    line = err.strip()
+    assert "\n" not in line and line.startswith("jaxsync: error:")
+    assert "changed: axes:" in line and '"gains.mu1"' in line and "20.0" in line, line
+    assert "--overwrite" in line
+    assert_bitwise(per_run(out), ref.arrays)                    # untouched
+    rc, _, err = run_cli(SWEEP, new_axis, "-o", out, "--no-plot", "--overwrite")
+    assert rc == 0, err
+    assert len(list(out.glob(".trash-*"))) == 1
+    ds = open_results(out / "results.nc")
+    assert ds["mu1"].values.tolist() == [10.0, 20.0] and ds.attrs["n_runs"] == 24
+    # a gain set's results do not depend on the grid around it: the mu1 = 10 rows are
+    # bitwise those of the reference (same gains, ICs, compiled program)
+    for k in RESULT_FIELDS:
+        assert ds[k].values[0].tobytes() == ref.ds[k].values[0].tobytes(), k
+
+
+def test_sweep_level_statuses_and_counts(ref):
+    """B10 (c) / B12 at sweep level: mu2 = 4e6 at h = 2 ms is a stable controller with too
+    large a step (h sqrt(mu2) = 4 > 2.83) -> INTEGRATOR_UNSTABLE in every row, never DIVERGED;
+    the other rows are decided (CONVERGED / BOUNDED); the status counts are reported."""
+    st = ref.ds["status"].values                                 # (mu1, mu2, ic)
+    assert np.all(st[:, 2, :] == Status.INTEGRATOR_UNSTABLE), st
+    assert np.all(ref.ds["confirmed"].values[:, 2, :] == 1)
+    assert np.all(np.isin(st[:, :2, :], (Status.CONVERGED, Status.BOUNDED)))
+    assert {Status.CONVERGED, Status.BOUNDED} <= set(np.unique(st[:, :2, :]).tolist())
+    counts = json.loads(ref.ds.attrs["status_counts"])
+    names, n = np.unique(st, return_counts=True)
+    assert counts == {Status(int(k)).name: int(v) for k, v in zip(names, n)}
+    prov = json.loads((ref.out / "provenance.json").read_text())
+    assert prov["status_counts"] == counts
+
+
+# ------------------------------------------------------------------------------ A: bad sweep files
+
+BAD_FILE = f"""\
+name: bad
+base: {BASE}
+set:
+  simulation.T: 1.0
+axes:
+  gains.mu1: {{geomspace: [10, 100, 3]}}
+  gains.K_q: {{list: [1, 2]}}
+"""
+
+
+@pytest.mark.parametrize("overrides,pattern", [
+    (["axes.gains.mu3.list=[1,2]"], r"axes\.gains\.mu3.*unknown sweep axis"),
+    (["axes.gains.mu1.geomspace=[10,100,0]"], r"axis gains\.mu1 has 0 points"),
+    (["combine=zip", "axes.gains.mu1.list=[10,20]"],
+     r"combine: zip needs axes of the same length.*gains\.mu1 has 2.*gains\.mu2 has 3"),
+])
+def test_cli_bad_sweep_overrides_exit_2_one_line(tmp_path, overrides, pattern):
+    out = tmp_path / "out"
+    rc, so, err = run_cli(SWEEP, *overrides, "-o", out, "--no-plot")
+    assert rc == 2
+    line = err.strip()
+    assert "\n" not in line and "Traceback" not in line and line.startswith("jaxsync: error:")
+    assert re.search(pattern, line), line
+    assert not out.exists()                                     # refused before any output
+
+
+def test_cli_bad_sweep_file_names_key_and_line(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text(BAD_FILE)
+    rc, _, err = run_cli(f, "-o", tmp_path / "out", "--no-plot")
+    assert rc == 2
+    line = err.strip()
+    assert "\n" not in line
+    assert re.search(r"bad\.yaml:7.*axes\.gains\.K_q.*unknown sweep axis.*did you mean "
+                     r"gains\.K_p", line), line
