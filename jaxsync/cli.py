@@ -110,6 +110,21 @@ def cmd_sweep(args) -> int:
         raise CliError(str(exc), exc.exit_code)
 
 
+def cmd_radius(args) -> int:
+    from .sweep.spec import load_sweep_config
+    cfg = load_sweep_config(args.sweep, args.overrides)
+    out = Path(args.out) if args.out else Path("runs") / f"{cfg.name}_radius"
+    _probe_writable(out)
+    if args.devices:
+        os.environ["JAXSYNC_DEVICES"] = str(args.devices)
+    _default_cpu_devices()
+    _setup_jax()
+    from .sweep.radius import run_radius
+    return run_radius(cfg, out, r_min=args.r_min, r_max=args.r_max, rtol=args.rtol,
+                      max_iter=args.max_iter, chunk_size=args.chunk_size,
+                      plot=not args.no_plot, argv=["radius"] + list(args.raw_argv))
+
+
 def cmd_plot(args) -> int:
     from .plots import plot_run_dir
     run_dir = Path(args.run_dir)
@@ -153,6 +168,18 @@ def make_parser():
     s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (multi-host)")
     s.add_argument("--no-plot", action="store_true")
     s.set_defaults(func=cmd_sweep)
+    rd = sub.add_parser("radius", help="critical radius per direction by geometric bisection")
+    rd.add_argument("sweep")
+    rd.add_argument("overrides", nargs="*")
+    rd.add_argument("-o", "--out", help="output folder (default runs/<name>_radius)")
+    rd.add_argument("--r-min", type=float, default=None)
+    rd.add_argument("--r-max", type=float, default=None)
+    rd.add_argument("--rtol", type=float, default=None)
+    rd.add_argument("--max-iter", type=int, default=None)
+    rd.add_argument("--chunk-size", type=int, default=None)
+    rd.add_argument("--devices", type=int, default=None)
+    rd.add_argument("--no-plot", action="store_true")
+    rd.set_defaults(func=cmd_radius)
     pl = sub.add_parser("plot", help="redraw the figures of a finished sweep from results.nc")
     pl.add_argument("run_dir")
     pl.add_argument("--color", choices=("converged_fraction", "median_decay_rate", "critical_radius"))

@@ -5,7 +5,9 @@
 # converge although Theorem 3 fails at 375 of the 576 gain points (THEORY §10: even mu1 = 5,
 # mu2 = 20 converge); the non-converging (BOUNDED) runs sit at mu1 <~ 7 (every mu2) and at
 # mu2 ~ 50 with mu1 ~ 100-600, none diverged; fixed-step RK4 limits at high gains are checked
-# by rule v2. 20 x 20 x 8 = 3200 runs (24 x 24 x 8 took 6 min on 2 CPU cores).
+# by rule v2 (mu1 >~ 1500 gets 6 and 12 substeps; those confirmations dominate the cost).
+# 16 x 16 x 8 = 2048 runs: ~3 min on 2 idle CPU cores (measured 3.1 min user CPU, 5.6 min
+# wall on a loaded host); 24 x 24 took 6 min wall (axes.gains.mu1.geomspace=[5,2000,24] ...).
 # Frictionless plant (see sweeps/quickstart.yaml); dt = 1 ms for the stiff corner
 # (mu1 = 2000: observer rate ~ 2e3 1/s, so substeps = auto picks several RK4 steps per dt).
 #   jaxsync sweep sweeps/mu1_mu2.yaml -o runs/mu1_mu2
@@ -20,8 +22,8 @@ set:
   simulation.dt: 1.0e-3
   robots.friction: null
 axes:
-  gains.mu1: {geomspace: [5, 2000, 20]}
-  gains.mu2: {geomspace: [50, 1.0e6, 20]}
+  gains.mu1: {geomspace: [5, 2000, 16]}
+  gains.mu2: {geomspace: [50, 1.0e6, 16]}
 combine: grid
 initial:
   family: full
