@@ -1,0 +1,676 @@
+"""Benchmark: sweep throughput of the two-Pelican observer loop (5 s at 1 ms = 5000 RK4 steps).
+
+Trajectory-steps per second (= trajectories x 5000 / run seconds) at batch 1, 100, 1000 and
+10 000, float64 and float32, side by side in one run:
+
+- jaxsync engine kernel: ``jaxsync.sweep.engine.make_chunk_program`` + ``_call``, the sweep's
+  production path (jit(shard_map(vmap(element))): per element the IC sampler, the
+  closed-loop rate (jacfwd + spectral radius), ``simulate`` with its online metrics, the
+  result fields copied to the host), on the quickstart-like problem built from
+  ``configs/pelican_pair.yaml`` with friction off (T = 5 s, dt = 1 ms, 1 substep, mu2 swept per
+  element); rule-v2 confirmation runs are not part of it. Run with one host device per core
+  (what ``jaxsync sweep`` sets on CPU: ``--xla_force_host_platform_device_count``) and with 1
+  device; at most 1000 trajectories per device call (larger batches are chunked).
+- scipy ``solve_ivp`` loop (RK45, rtol 1e-8, atol 1e-10) on the NumPy reference field, one
+  trajectory after another, float64 only, at batch 1 and 100; capped by time (the number of
+  trajectories actually run is reported; nothing is extrapolated).
+- vectorised NumPy RK4 (``benchmarks/numpy_reference.rk4`` batched), float64 only (the
+  reference promotes to float64), capped by time at the largest batch (the batch actually
+  run is reported).
+- diffrax ``diffeqsolve`` with classical RK4 (diffrax has no RK4 class: the classical Butcher
+  tableau as an ``AbstractERK``), ``ConstantStepSize``, ``SaveAt(t1=True)``, under
+  jit(vmap) over the whole batch, on ``jaxsync.closed_loop.estimated_state_field``; 1 device.
+- the C loop ``benchmarks/c_loop.c``, built here with ``gcc -O3 -march=native -fopenmp`` into
+  a temporary folder, 1 and 2 OpenMP threads; checked against numpy_reference first.
+
+Every Python measurement runs in its own subprocess (one per implementation, precision and
+device count; batches in increasing order): peak memory is that process's ru_maxrss after
+the measurement (so it includes the interpreter, jax and the compiled programs; the RSS
+after setup is reported too). Compile time (AOT ``.lower().compile()``, or gcc) is reported
+apart from the run time. Load average and the CPU time other processes used during each
+measurement (/proc/stat minus our own) are recorded: the machine may be shared.
+
+    python benchmarks/sweep_throughput.py [--quick] [--one-device-all] [--out FILE.json]
+
+--quick: batches 1, 100, 1000 only (about 7 minutes); the full run takes about 15 minutes on
+a quiet 2-core machine. --one-device-all: also the 1-device engine at batch 10 000 (+4 min).
+Prints a table and writes benchmarks/results/sweep_throughput.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+T, DT, N_STEPS = 5.0, 1e-3, 5000
+BATCHES_FULL = (1, 100, 1000, 10000)
+BATCHES_QUICK = (1, 100, 1000)
+SCIPY_BATCHES = (1, 100)
+ENGINE_CHUNK = 1000          # trajectories per device call (larger batches are chunked)
+MU1, KP, KD = 50.25, 10.0, 1.0
+CFLAGS = ["-O3", "-march=native", "-fopenmp"]
+#: repeat a measurement (median) when one run is shorter than this [s]
+SHORT_RUN_S = 2.0
+
+# ------------------------------------------------------------------ deterministic batch
+#: bit-identical to ic() in c_loop.c
+_PRIMES = np.array([2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59], float)
+_FRAC = np.sqrt(_PRIMES) - np.floor(np.sqrt(_PRIMES))
+
+
+def batch_ics(idx):
+    """Initial states (N, 4, 2, 2) (q, q_dot, q_hat, v_hat) and mu2 (N,) of trajectories idx."""
+    x = 0.5 + (np.asarray(idx, np.float64)[:, None] + 1.0) * _FRAC
+    u = x - np.floor(x)
+    xi = np.repeat([0.4, 0.5, 0.1, 2.0], 4) * (2.0 * u[:, :16] - 1.0)
+    e, ed, qt, z = xi[:, 0:4], xi[:, 4:8], xi[:, 8:12], xi[:, 12:16]
+    y0 = np.concatenate([e, ed, e - qt, ed - z], axis=1).reshape(-1, 4, 2, 2)
+    return y0, 3000.0 + 7000.0 * u[:, 16]
+
+
+def np_par(mu2):
+    import numpy_reference as R
+    K = np.ones((2, 2, 2))
+    K[0, 0] = K[1, 1] = 0.0
+    return dict(th=R.pelican_theta(), Kp=np.full(2, KP), Kd=np.full(2, KD), mu1=MU1,
+                mu2=np.asarray(mu2, float), K=K, fc=0.0,
+                F={k: np.zeros(2) for k in ("B_v", "B_f1", "w1", "B_f2", "w2")})
+
+
+def reference_finals(idx):
+    """numpy_reference.rk4 final states (N, 16) of trajectories idx, float64."""
+    import numpy_reference as R
+    y0, mu2 = batch_ics(idx)
+    return R.rk4(y0, np_par(mu2), DT, N_STEPS).reshape(len(idx), 16)
+
+
+# ------------------------------------------------------------------ machine load
+def _cpu_busy_s():
+    """Busy CPU seconds of the whole machine so far (/proc/stat), or nan."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        return (v[0] + v[1] + v[2] + v[5] + v[6] + (v[7] if len(v) > 7 else 0)) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def _self_cpu_s():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+class Meter:
+    """Wall time, own CPU time, other processes' CPU time and load average of one measurement."""
+
+    def __init__(self, own_cpu=_self_cpu_s):
+        self.own_cpu = own_cpu
+
+    def __enter__(self):
+        self.load0 = os.getloadavg()[0]
+        self.busy0, self.cpu0 = _cpu_busy_s(), self.own_cpu()
+        self.t0 = time.perf_counter()
+        return self
+
+    def stop(self, own_cpu_s=None):
+        self.wall = time.perf_counter() - self.t0
+        own = (self.own_cpu() - self.cpu0) if own_cpu_s is None else own_cpu_s
+        busy = _cpu_busy_s() - self.busy0
+        self.cpu_s = own
+        self.cpu_util = own / self.wall if self.wall > 0 else float("nan")
+        self.others_cores = max(0.0, (busy - own) / self.wall) if self.wall > 0 else float("nan")
+        self.load = max(self.load0, os.getloadavg()[0])
+        return self
+
+    def __exit__(self, *exc):
+        if not hasattr(self, "wall"):
+            self.stop()
+        return False
+
+    def fields(self, n_traj=None):
+        d = dict(cpu_util=self.cpu_util, others_cores=self.others_cores, load1=self.load)
+        if n_traj:   # load-robust view: trajectory-steps per CPU-second of our own process
+            d["steps_per_cpu_s"] = n_traj * N_STEPS / self.cpu_s if self.cpu_s > 0 else float("nan")
+        return d
+
+
+def _maxrss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _emit(rec):
+    print("RESULT " + json.dumps(rec), flush=True)
+
+
+def _timed(fn, min_s=SHORT_RUN_S, max_reps=3):
+    """Run fn() once (more, median, when short); returns (run_s, [all], meter of the last)."""
+    times, m = [], None
+    while True:
+        with Meter() as m:
+            out = fn()
+            m.stop()
+        times.append(m.wall)
+        if m.wall >= min_s or len(times) >= max_reps:
+            return float(np.median(times)), times, m, out
+
+
+# ------------------------------------------------------------------ workers (subprocesses)
+def worker_numpy(a):
+    import numpy_reference as R
+    rss0 = _maxrss_mb()
+    traj_rate = None
+    for B in a.batches:
+        run_b = B
+        if traj_rate is not None and B / traj_rate > a.cap_s:
+            run_b = max(100, int(0.8 * a.cap_s * traj_rate) // 100 * 100)
+            run_b = min(run_b, B)
+        y0, mu2 = batch_ics(range(run_b))
+        par = np_par(mu2)
+        run_s, times, m, _ = _timed(lambda: R.rk4(y0, par, DT, N_STEPS))
+        traj_rate = run_b / run_s
+        _emit(dict(impl="numpy", dtype="float64", devices=1, batch=B, run_batch=run_b,
+                   computed=run_b, compile_s=0.0, run_s=run_s, runs=times,
+                   steps_per_s=run_b * N_STEPS / run_s, rss_mb=_maxrss_mb(), rss_setup_mb=rss0,
+                   **m.fields(run_b)))
+
+
+def worker_scipy(a):
+    from scipy.integrate import solve_ivp
+    import numpy_reference as R
+    rss0 = _maxrss_mb()
+    for B in a.batches:
+        y0, mu2 = batch_ics(range(B))
+        finals, nfev = [], []
+        with Meter() as m:
+            for i in range(B):
+                par = np_par(mu2[i])
+                f = lambda t, v, par=par: R.field(t, v.reshape(4, 2, 2), par).ravel()
+                sol = solve_ivp(f, (0.0, T), y0[i].ravel(), method="RK45", rtol=1e-8, atol=1e-10)
+                finals.append(sol.y[:, -1])
+                nfev.append(sol.nfev)
+                if time.perf_counter() - m.t0 > a.cap_s:
+                    break
+            m.stop()
+        n = len(finals)
+        _emit(dict(impl="scipy", dtype="float64", devices=1, batch=B, run_batch=n, computed=n,
+                   compile_s=0.0, run_s=m.wall, runs=[m.wall],
+                   steps_per_s=n * N_STEPS / m.wall, rss_mb=_maxrss_mb(), rss_setup_mb=rss0,
+                   nfev_mean=float(np.mean(nfev)), finals=[list(map(float, v)) for v in finals[:3]],
+                   **m.fields(n)))
+
+
+def _jax_setup(devices):
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+             if "xla_force_host_platform_device_count" not in f]
+    flags.append(f"--xla_force_host_platform_device_count={devices}")
+    os.environ["XLA_FLAGS"] = " ".join(flags)
+    import jax
+    jax.config.update("jax_enable_x64", True)   # as the CLI; float32 runs use float32 arrays
+    return jax
+
+
+def _build_problem(precision):
+    """The quickstart-like problem: configs/pelican_pair.yaml, friction off, T 5 s, dt 1 ms,
+    1 substep, mu2 the swept axis, IC family full (radius 0.5, seed 0)."""
+    from jaxsync.build import build
+    from jaxsync.sweep import spec as S
+    raw = dict(name="sweep_throughput", base="configs/pelican_pair.yaml",
+               set={"simulation.T": T, "simulation.dt": DT, "robots.friction": None,
+                    "simulation.precision": precision, "simulation.substeps": 1},
+               axes={"gains.mu2": {"linspace": [3000.0, 10000.0, 16]}},
+               initial=dict(family="full", radii=[0.5], count=max(BATCHES_FULL), seed=0),
+               engine=dict(chunk_size=ENGINE_CHUNK, substeps=1))
+    cfg = S.sweep_from_mapping(raw, base_dir=str(ROOT))
+    return cfg, build(cfg.base)
+
+
+def worker_jaxsync(a):
+    jax = _jax_setup(a.devices)
+    import jax.numpy as jnp
+    from jaxsync.coupling import topology_pattern
+    from jaxsync.sweep import spec as S
+    from jaxsync.sweep.engine import _call, _friction_rate, _pad, make_chunk_program
+
+    cfg, built = _build_problem(a.dtype)
+    assert built.n_steps == N_STEPS and built.substeps == 1
+    A = topology_pattern(cfg.base.coupling.topology, built.p)[..., None]
+    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
+    paths = ("gains.mu2",)
+    root_key = S.ic_root_key(cfg.initial)
+    rho_fric = _friction_rate(built)
+    nd = len(jax.devices())
+    rss0 = _maxrss_mb()
+    progs = {}
+    for B in a.batches:
+        prog = make_chunk_program(built, pattern, paths, cfg.initial, root_key, rho_fric,
+                                  min(B, ENGINE_CHUNK))
+        C = prog.chunk_size
+        compile_s = 0.0
+        if C not in progs:   # AOT compile (its executable serves the later jit calls)
+            args = jax.device_put((jnp.zeros((C, 1), built.dtype), jnp.zeros((C,), jnp.int32),
+                                   jnp.ones((C,), jnp.int32)), prog.sharding)
+            t0 = time.perf_counter()
+            prog.fn.lower(*args).compile()
+            compile_s = time.perf_counter() - t0
+            progs[C] = prog
+            if C * N_STEPS < 2e6:   # a short program: one untimed call for dispatch warm-up
+                _call(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32),
+                      np.ones(C, np.int32), built.dtype)
+        prog = progs[C]
+        _, mu2 = batch_ics(range(B))
+        cidx = np.arange(B, dtype=np.int32)
+
+        def run():
+            status = []
+            for s0 in range(0, B, C):
+                v, c = mu2[s0:s0 + C, None], cidx[s0:s0 + C]
+                out = _call(prog, _pad(v, C), _pad(c, C), np.ones(C, np.int32), built.dtype)
+                status.append(out["status"][:len(c)])
+            return np.concatenate(status)
+
+        run_s, times, m, status = _timed(run)
+        n_calls = -(-B // C)
+        counts = {int(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))}
+        _emit(dict(impl="jaxsync", dtype=a.dtype, devices=nd, batch=B, run_batch=B,
+                   computed=n_calls * C, chunk=C, calls=n_calls, compile_s=compile_s,
+                   run_s=run_s, runs=times, steps_per_s=B * N_STEPS / run_s,
+                   rss_mb=_maxrss_mb(), rss_setup_mb=rss0, status_counts=counts, **m.fields(B)))
+
+
+def worker_diffrax(a):
+    jax = _jax_setup(1)
+    import diffrax as dfx
+    import jax.numpy as jnp
+    from jaxsync.closed_loop import estimated_state_field, make_context
+    from jaxsync.sweep.engine import element_gains
+    from jaxsync.types import State
+
+    class RK4(dfx.AbstractERK):
+        """Classical RK4 (diffrax ships no RK4 class; this is its Butcher tableau)."""
+        # plain class attributes (no annotations: this module uses postponed annotations,
+        # which equinox would take for fields)
+        tableau = dfx.ButcherTableau(
+            c=np.array([0.5, 0.5, 1.0]), b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
+            b_error=np.zeros(4),
+            a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])))
+        interpolation_cls = dfx.ThirdOrderHermitePolynomialInterpolation.from_k
+
+        def order(self, terms):
+            return 4
+
+    cfg, built = _build_problem(a.dtype)
+    dtype = built.dtype
+    term = dfx.ODETerm(lambda t, y, ctx: estimated_state_field(t, y, ctx)[0])
+    pattern = built.gains.K / jnp.asarray(cfg.base.gains.coupling, dtype)
+
+    def one(mu2, y0):
+        ctx = make_context(built.problem, element_gains(built.gains, pattern, {"gains.mu2": mu2}))
+        sol = dfx.diffeqsolve(term, RK4(), t0=jnp.asarray(0.0, dtype), t1=jnp.asarray(T, dtype),
+                              dt0=jnp.asarray(DT, dtype), y0=y0, args=ctx,
+                              saveat=dfx.SaveAt(t1=True),
+                              stepsize_controller=dfx.ConstantStepSize(),
+                              max_steps=N_STEPS + 100)
+        y = sol.ys
+        return jnp.concatenate([y.q, y.q_dot, y.q_hat, y.v_hat], axis=0).reshape(-1, 16)[0], \
+            sol.stats["num_steps"]
+
+    rss0 = _maxrss_mb()
+    for B in a.batches:
+        y0n, mu2n = batch_ics(range(B))
+        y0 = State(*(jnp.asarray(y0n[:, k], dtype) for k in range(4)))
+        mu2 = jnp.asarray(mu2n, dtype)
+        fn = jax.jit(jax.vmap(one))
+        t0 = time.perf_counter()
+        comp = fn.lower(mu2, y0).compile()
+        compile_s = time.perf_counter() - t0
+
+        def run():
+            ys, ns = comp(mu2, y0)
+            return np.asarray(ys), np.asarray(ns)
+
+        if B * N_STEPS < 2e6:   # short: one untimed call for dispatch warm-up
+            run()
+        run_s, times, m, (ys, ns) = _timed(run)
+        _emit(dict(impl="diffrax", dtype=a.dtype, devices=1, batch=B, run_batch=B, computed=B,
+                   compile_s=compile_s, run_s=run_s, runs=times, steps_per_s=B * N_STEPS / run_s,
+                   rss_mb=_maxrss_mb(), rss_setup_mb=rss0,
+                   num_steps=sorted({int(x) for x in ns}),
+                   finals=[list(map(float, v)) for v in ys[:3]], **m.fields(B)))
+
+
+WORKERS = dict(numpy=worker_numpy, scipy=worker_scipy, jaxsync=worker_jaxsync,
+               diffrax=worker_diffrax)
+
+
+def spawn(impl, dtype, batches, devices=1, cap_s=60.0, timeout=1800):
+    """Run one worker subprocess; returns its RESULT records."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", impl, "--dtype", dtype,
+           "--devices", str(devices), "--batches", ",".join(map(str, batches)),
+           "--cap-s", str(cap_s)]
+    print(f"  [{time.strftime('%H:%M:%S')}] {impl} {dtype} devices={devices} batches={list(batches)}",
+          flush=True)
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=str(ROOT))
+    recs = [json.loads(l[7:]) for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+    if p.returncode:
+        print(p.stdout[-3000:], p.stderr[-6000:], file=sys.stderr)
+        raise RuntimeError(f"worker {impl} {dtype} failed (exit {p.returncode})")
+    for r in recs:
+        print(f"      batch {r['batch']:>6} (run at {r['run_batch']}): {r['steps_per_s']:.3g} "
+              f"traj-steps/s, run {r['run_s']:.3g} s, compile {r['compile_s']:.3g} s, "
+              f"others' cores {r['others_cores']:.2f}", flush=True)
+    return recs
+
+
+# ------------------------------------------------------------------ the C loop
+def build_c(tmp: Path):
+    exe = tmp / "c_loop"
+    cmd = ["gcc", *CFLAGS, str(HERE / "c_loop.c"), "-o", str(exe), "-lm"]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+    return exe, time.perf_counter() - t0, " ".join(cmd[:-4] + ["c_loop.c", "-o", "c_loop", "-lm"]), gcc
+
+
+def run_c(exe, dtype, batch, threads, n_dump=0):
+    """One run of the C binary: (parsed JSON, maxrss MB, cpu s of the child)."""
+    p = subprocess.Popen([str(exe), "f64" if dtype == "float64" else "f32", str(batch),
+                          str(threads), str(N_STEPS), str(n_dump)], stdout=subprocess.PIPE, text=True)
+    out = p.stdout.read()
+    _, status, ru = os.wait4(p.pid, 0)
+    p.returncode = os.waitstatus_to_exitcode(status)
+    if p.returncode:
+        raise RuntimeError(f"c_loop exited {p.returncode}")
+    return json.loads(out), ru.ru_maxrss / 1024.0, ru.ru_utime + ru.ru_stime
+
+
+def measure_c(exe, dtype, batch, threads, compile_s):
+    times, checks, rss = [], set(), 0.0
+    while True:
+        with Meter() as m:
+            res, rss_i, cpu = run_c(exe, dtype, batch, threads)
+            m.stop(own_cpu_s=cpu)
+        el = res["elapsed_s"]       # timed inside the program (omp_get_wtime)
+        m.cpu_util = cpu / m.wall
+        times.append(el)
+        checks.add(res["checksum"])
+        rss = max(rss, rss_i)
+        if el >= SHORT_RUN_S or len(times) >= 5:
+            break
+    run_s = float(np.median(times))
+    return dict(impl="C", dtype=dtype, devices=threads, batch=batch, run_batch=batch,
+                computed=batch, compile_s=compile_s, run_s=run_s, runs=times,
+                steps_per_s=batch * N_STEPS / run_s, rss_mb=rss, checksum=sorted(checks),
+                **m.fields(batch))
+
+
+# ------------------------------------------------------------------ report
+LABEL = {"jaxsync": "jaxsync engine", "diffrax": "diffrax RK4 vmap", "numpy": "numpy RK4",
+         "scipy": "scipy RK45 loop", "C": "C loop"}
+
+
+def _cfg_label(r):
+    if r["impl"] == "C":
+        return f"{r['devices']} thr"
+    if r["impl"] == "jaxsync":
+        return f"{r['devices']} dev"
+    return "1 dev" if r["impl"] == "diffrax" else "-"
+
+
+def print_table(rows):
+    hdr = (f"{'implementation':18s} {'dtype':7s} {'conf':6s} {'batch':>6s} {'run at':>6s} "
+           f"{'compile s':>9s} {'run s':>8s} {'traj-steps/s':>12s} {'per CPU-s':>10s} "
+           f"{'peak MB':>8s} {'cpu':>5s} {'others':>6s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        print(f"{LABEL[r['impl']]:18s} {r['dtype']:7s} {_cfg_label(r):6s} {r['batch']:>6d} "
+              f"{r['run_batch']:>6d} {r['compile_s']:9.2f} {r['run_s']:8.3f} "
+              f"{r['steps_per_s']:12.3g} {r.get('steps_per_cpu_s', float('nan')):10.3g} "
+              f"{r['rss_mb']:8.0f} {r['cpu_util']:5.2f} "
+              f"{r['others_cores']:6.2f}")
+
+
+def markdown_table(rows):
+    out = ["| implementation | dtype | conf | batch | run at | compile s | run s | traj-steps/s "
+           "| per CPU-s | peak RSS MB | CPU util | others' cores |",
+           "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        out.append(f"| {LABEL[r['impl']]} | {r['dtype']} | {_cfg_label(r)} | {r['batch']} | "
+                   f"{r['run_batch']} | {r['compile_s']:.2f} | {r['run_s']:.3f} | "
+                   f"{r['steps_per_s']:.3g} | {r.get('steps_per_cpu_s', float('nan')):.3g} | "
+                   f"{r['rss_mb']:.0f} | {r['cpu_util']:.2f} | "
+                   f"{r['others_cores']:.2f} |")
+    return "\n".join(out)
+
+
+def _find(rows, impl, dtype, batch, devices=None):
+    for r in rows:
+        if r["impl"] == impl and r["dtype"] == dtype and r["batch"] == batch and \
+                (devices is None or r["devices"] == devices):
+            return r
+    return None
+
+
+def ratios(rows, cli_devices, batches, key="steps_per_s"):
+    """jaxsync engine (CLI device count) over every other implementation, per batch/dtype.
+    scipy: its per-trajectory loop rate as measured at the largest batch it was run at.
+    key: steps_per_s (wall clock) or steps_per_cpu_s (per CPU-second, load-robust)."""
+    out = []
+    sc = [r for r in rows if r["impl"] == "scipy"]
+    sc_best = max(sc, key=lambda r: r["run_batch"]) if sc else None
+    for dtype in ("float64", "float32"):
+        for B in batches:
+            j = _find(rows, "jaxsync", dtype, B, cli_devices)
+            if j is None:
+                continue
+            rec = dict(dtype=dtype, batch=B, jaxsync=j[key])
+            others = {
+                "scipy": _find(rows, "scipy", "float64", B) or sc_best,
+                "numpy": _find(rows, "numpy", "float64", B),
+                "diffrax": _find(rows, "diffrax", dtype, B),
+                "jaxsync_1dev": _find(rows, "jaxsync", dtype, B, 1),
+                "C_1thr": _find(rows, "C", dtype, B, 1),
+                "C_2thr": _find(rows, "C", dtype, B, 2),
+            }
+            for k, r in others.items():
+                if r is not None:
+                    rec[k] = j[key] / r[key]
+                    rec[k + "_run_at"] = r["run_batch"]
+            out.append(rec)
+    return out
+
+
+def verdict(rows, cli_devices, batch):
+    j = _find(rows, "jaxsync", "float64", batch, cli_devices)
+    if j is None:
+        return []
+    res = []
+
+    def add(name, ref, factor, note=""):
+        if ref is None:
+            res.append(dict(target=name, met=None, note="not measured"))
+            return
+        need = factor * ref["steps_per_s"]
+        res.append(dict(target=name, required=need, jaxsync=j["steps_per_s"],
+                        ratio=j["steps_per_s"] / ref["steps_per_s"], met=j["steps_per_s"] >= need,
+                        note=note or f"reference run at batch {ref['run_batch']}"))
+
+    sc = [r for r in rows if r["impl"] == "scipy"]
+    add(">= 0.5 x C loop, 2 threads (f64)", _find(rows, "C", "float64", batch, 2), 0.5)
+    add(">= 700 x scipy loop", max(sc, key=lambda r: r["run_batch"]) if sc else None, 700.0,
+        "scipy loop rate per trajectory, measured at the batch it was run at")
+    add(">= 18 x numpy RK4", _find(rows, "numpy", "float64", batch), 18.0)
+    add(">= 10 x diffrax RK4", _find(rows, "diffrax", "float64", batch), 10.0)
+    return res
+
+
+# ------------------------------------------------------------------ main
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="batches 1, 100, 1000 only")
+    ap.add_argument("--out", default=str(HERE / "results" / "sweep_throughput.json"))
+    ap.add_argument("--only", default="C,numpy,scipy,diffrax,jaxsync",
+                    help="comma list of implementations to run")
+    ap.add_argument("--cap-s", type=float, default=60.0,
+                    help="time cap of one scipy / numpy measurement [s]")
+    ap.add_argument("--scipy-cap-s", type=float, default=45.0,
+                    help="time cap of the scipy loop at one batch [s]")
+    ap.add_argument("--one-device-all", action="store_true",
+                    help="also run the 1-device jaxsync engine at batch 10 000")
+    # worker mode (internal)
+    ap.add_argument("--worker", choices=sorted(WORKERS))
+    ap.add_argument("--dtype", default="float64")
+    ap.add_argument("--devices", type=int, default=1)
+    ap.add_argument("--batches", default="1,100,1000,10000")
+    args = ap.parse_args()
+    if args.worker:
+        args.batches = [int(b) for b in args.batches.split(",")]
+        WORKERS[args.worker](args)
+        return
+
+    only = set(args.only.split(","))
+    batches = BATCHES_QUICK if args.quick else BATCHES_FULL
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    load_start = os.getloadavg()
+    print(f"sweep throughput: 2 Pelicans, observer-based, T = {T} s, dt = {DT} s "
+          f"({N_STEPS} RK4 steps per trajectory); batches {list(batches)}; {cores} cores; "
+          f"load average {load_start[0]:.2f} {load_start[1]:.2f} {load_start[2]:.2f}", flush=True)
+    t_all = time.perf_counter()
+    rows, checks = [], {}
+    ref_idx = [0, 1, 2]
+    ref = reference_finals(ref_idx)
+
+    tmp = Path(tempfile.mkdtemp(prefix="c_loop_"))
+    try:
+        exe, c_compile, c_cmd, gcc = build_c(tmp)
+        # C vs numpy_reference, a few trajectories of the deterministic batch
+        for dtype in ("float64", "float32"):
+            res, _, _ = run_c(exe, dtype, 3, 1, n_dump=3)
+            d = float(np.max(np.abs(np.asarray(res["final"]) - ref)))
+            checks[f"C_{dtype}_vs_numpy"] = d
+        c_ok = checks["C_float64_vs_numpy"] <= 1e-9
+        print(f"C loop ({c_cmd}; {gcc}): max |C - numpy_reference| over trajectories "
+              f"{ref_idx} at T: f64 {checks['C_float64_vs_numpy']:.2e} "
+              f"({'ok' if c_ok else 'FAILED'}, tol 1e-9), f32 {checks['C_float32_vs_numpy']:.2e}",
+              flush=True)
+        if not c_ok:
+            raise SystemExit("C loop disagrees with numpy_reference")
+        if "C" in only:
+            print(f"  [{time.strftime('%H:%M:%S')}] C loop", flush=True)
+            for dtype in ("float64", "float32"):
+                for threads in (1, 2):
+                    for B in batches:
+                        r = measure_c(exe, dtype, B, threads, c_compile)
+                        rows.append(r)
+                        print(f"      {dtype} {threads} thr batch {B:>6}: {r['steps_per_s']:.3g} "
+                              f"traj-steps/s, others' cores {r['others_cores']:.2f}", flush=True)
+            cs = {}
+            for r in rows:
+                if r["impl"] == "C":
+                    cs.setdefault((r["dtype"], r["batch"]), set()).update(r["checksum"])
+            checks["C_checksum_thread_independent"] = all(len(v) == 1 for v in cs.values())
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    if "numpy" in only:
+        rows += spawn("numpy", "float64", batches, cap_s=args.cap_s)
+    if "scipy" in only:
+        sc = spawn("scipy", "float64", SCIPY_BATCHES, cap_s=args.scipy_cap_s)
+        rows += sc
+        fin = np.asarray(max(sc, key=lambda r: r["run_batch"])["finals"])
+        checks["scipy_RK45_vs_numpy_RK4"] = float(np.max(np.abs(fin - ref[:len(fin)])))
+    if "diffrax" in only:
+        for dtype in ("float64", "float32"):
+            recs = spawn("diffrax", dtype, batches)
+            rows += recs
+            fin = np.asarray(next(r for r in recs if r["batch"] >= 3)["finals"])
+            checks[f"diffrax_{dtype}_vs_numpy"] = float(np.max(np.abs(fin - ref)))
+    cli_devices = cores
+    if "jaxsync" in only:
+        for dtype in ("float64", "float32"):
+            for nd in sorted({cli_devices, 1}, reverse=True):
+                # 1 device: the 1000-trajectory chunk program serves batch 1000 and 10 000 alike
+                # (10 000 = 10 sequential calls); batch 10 000 only with --one-device-all, to keep
+                # the full run near 15 minutes.
+                bs = batches if (nd == cli_devices or args.one_device_all) else \
+                    tuple(b for b in batches if b <= ENGINE_CHUNK)
+                rows += spawn("jaxsync", dtype, bs, devices=nd)
+
+    order = {"jaxsync": 0, "diffrax": 1, "numpy": 2, "scipy": 3, "C": 4}
+    rows.sort(key=lambda r: (order[r["impl"]], r["dtype"] != "float64", -r["devices"], r["batch"]))
+    total = time.perf_counter() - t_all
+    load_end = os.getloadavg()
+    print()
+    print_table(rows)
+    rat = ratios(rows, cli_devices, batches)
+    rat_cpu = ratios(rows, cli_devices, batches, key="steps_per_cpu_s")
+    for what, rr in (("wall-clock trajectory-steps/s", rat), ("per CPU-second", rat_cpu)):
+        if not rr:
+            continue
+        print(f"\nratios ({what}): jaxsync engine ({cli_devices} devices) / other, same batch and "
+              "dtype (scipy and numpy: float64; scipy: its loop rate at the batch it was run at)")
+        keys = ["scipy", "numpy", "diffrax", "jaxsync_1dev", "C_1thr", "C_2thr"]
+        print(f"{'dtype':8s} {'batch':>6s} {'jaxsync':>10s} " + " ".join(f"{k:>12s}" for k in keys))
+        for q in rr:
+            print(f"{q['dtype']:8s} {q['batch']:>6d} {q['jaxsync']:10.3g} "
+                  + " ".join(f"{q[k]:12.3g}" if k in q else f"{'-':>12s}" for k in keys))
+    B_t = max(batches)
+    ver = verdict(rows, cli_devices, B_t)
+    if ver:
+        print(f"\ntargets at batch {B_t}, float64, jaxsync engine on {cli_devices} devices:")
+        for v in ver:
+            if v["met"] is None:
+                print(f"  {v['target']:36s} not measured")
+            else:
+                print(f"  {v['target']:36s} {'MET' if v['met'] else 'NOT MET'}: "
+                      f"{v['jaxsync']:.3g} vs required {v['required']:.3g} "
+                      f"(ratio {v['ratio']:.3g}; {v['note']})")
+    print("\nchecks: " + ", ".join(f"{k} {v:.2e}" if isinstance(v, float) else f"{k} {v}"
+                                   for k, v in checks.items()))
+    print(f"load average: start {load_start[0]:.2f}, end {load_end[0]:.2f}; "
+          f"total {total:.0f} s")
+
+    import jax  # versions only (this process never computes with it)
+    versions = dict(python=platform.python_version(), numpy=np.__version__, jax=jax.__version__)
+    for mod in ("scipy", "diffrax", "jaxlib"):
+        try:
+            versions[mod] = __import__(mod).__version__
+        except Exception:
+            versions[mod] = None
+    cpu_model = ""
+    try:
+        cpu_model = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo")
+                         if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    out = dict(benchmark="sweep_throughput", T=T, dt=DT, steps_per_trajectory=N_STEPS,
+               batches=list(batches), quick=args.quick, started=started,
+               total_s=total, engine_chunk=ENGINE_CHUNK, cli_devices=cli_devices,
+               load_average=dict(start=load_start, end=load_end), c_build=c_cmd, gcc=gcc,
+               machine=dict(platform=platform.platform(), cpu=cpu_model, cores=cores,
+                            host=platform.node()),
+               versions=versions, checks=checks, rows=rows, ratios=rat, ratios_per_cpu_s=rat_cpu,
+               targets=ver, markdown=markdown_table(rows))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
