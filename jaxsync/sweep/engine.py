@@ -12,6 +12,7 @@ import logging
 import math
 import os
 import platform
+import shlex
 import socket
 import subprocess
 import sys
@@ -417,7 +418,7 @@ def run_sweep(cfg, out_dir: Path, *, argv=(), chunk_size=None, overwrite=False,
         if code:
             print(f"jaxsync sweep: interrupted after the chunk in flight; {store.completed_count()}"
                   f"/{N} runs are saved. Resume with: jaxsync "
-                  + " ".join(str(a) for a in (argv or ["sweep", "..."])), file=stream, flush=True)
+                  + shlex.join(str(a) for a in (argv or ["sweep", "..."])), file=stream, flush=True)
             return code
         if worker or not store.complete:
             return code
