@@ -17,8 +17,9 @@
  *
  *   gcc -O3 -march=native -fopenmp c_loop.c -o c_loop -lm
  *   ./c_loop f64|f32 BATCH THREADS [N_STEPS=5000] [N_DUMP=0]
- * prints one JSON line: elapsed seconds, checksum (sum of every final state number, in
- * double), and the final states of the first N_DUMP trajectories (%.17g).
+ * prints one JSON line: elapsed seconds (omp_get_wtime around the q_d table, the initial
+ * states and the integration), checksum (sum of every final state number, in double), the
+ * peak resident memory (VmHWM) and the final states of the first N_DUMP trajectories (%.17g).
  */
 #ifndef C_LOOP_BODY
 #define C_LOOP_BODY
@@ -109,9 +110,19 @@ int main(int argc, char **argv) {
     double el = omp_get_wtime() - t0;
     double cs = 0.0;
     for (long k = 0; k < NSTATE * B; k++) cs += out[k];
+    /* peak resident memory of this program (VmHWM: per address space, so unlike ru_maxrss it
+     * does not include the parent's memory at fork time) */
+    long hwm_kb = -1;
+    FILE *st = fopen("/proc/self/status", "r");
+    if (st) {
+        char line[256];
+        while (fgets(line, sizeof line, st))
+            if (sscanf(line, "VmHWM: %ld kB", &hwm_kb) == 1) break;
+        fclose(st);
+    }
     printf("{\"dtype\": \"%s\", \"batch\": %ld, \"threads\": %d, \"n_steps\": %d, "
-           "\"elapsed_s\": %.9g, \"checksum\": %.17g, \"final\": [",
-           f32 ? "float32" : "float64", B, threads, n_steps, el, cs);
+           "\"elapsed_s\": %.9g, \"checksum\": %.17g, \"vm_hwm_kb\": %ld, \"final\": [",
+           f32 ? "float32" : "float64", B, threads, n_steps, el, cs, hwm_kb);
     for (long b = 0; b < n_dump; b++) {
         printf("%s[", b ? ", " : "");
         for (int k = 0; k < NSTATE; k++) printf("%s%.17g", k ? ", " : "", out[b * NSTATE + k]);

@@ -24,15 +24,16 @@ Trajectory-steps per second (= trajectories x 5000 / run seconds) at batch 1, 10
   a temporary folder, 1 and 2 OpenMP threads; checked against numpy_reference first.
 
 Every Python measurement runs in its own subprocess (one per implementation, precision and
-device count; batches in increasing order): peak memory is that process's ru_maxrss after
-the measurement (so it includes the interpreter, jax and the compiled programs; the RSS
-after setup is reported too). Compile time (AOT ``.lower().compile()``, or gcc) is reported
+device count; batches in increasing order): peak memory is that process's peak RSS (VmHWM;
+ru_maxrss of a forked child would count the parent's pages) after the measurement, so it
+includes the interpreter, jax and the compiled programs (the value after setup is reported
+too); the C loop reports its own VmHWM. Compile time (AOT ``.lower().compile()``, or gcc) is reported
 apart from the run time. Load average and the CPU time other processes used during each
 measurement (/proc/stat minus our own) are recorded: the machine may be shared.
 
     python benchmarks/sweep_throughput.py [--quick] [--one-device-all] [--out FILE.json]
 
---quick: batches 1, 100, 1000 only (about 7 minutes); the full run takes about 15 minutes on
+--quick: batches 1, 100, 1000 only (about 5-8 minutes); the full run takes about 15 minutes on
 a quiet 2-core machine. --one-device-all: also the 1-device engine at batch 10 000 (+4 min).
 Prints a table and writes benchmarks/results/sweep_throughput.json.
 """
@@ -40,7 +41,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import resource
@@ -150,6 +150,15 @@ class Meter:
 
 
 def _maxrss_mb():
+    """Peak resident memory of this process [MB]: VmHWM (per address space; ru_maxrss of a
+    forked child would include the parent's memory at fork time), else ru_maxrss."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -173,12 +182,15 @@ def _timed(fn, min_s=SHORT_RUN_S, max_reps=3):
 def worker_numpy(a):
     import numpy_reference as R
     rss0 = _maxrss_mb()
-    traj_rate = None
     for B in a.batches:
         run_b = B
-        if traj_rate is not None and B / traj_rate > a.cap_s:
-            run_b = max(100, int(0.8 * a.cap_s * traj_rate) // 100 * 100)
-            run_b = min(run_b, B)
+        if B > 100:   # time cap: a 50-step probe at the full batch predicts the run time
+            y0, mu2 = batch_ics(range(B))
+            t0 = time.perf_counter()
+            R.rk4(y0, np_par(mu2), DT, 50)
+            predicted = (time.perf_counter() - t0) * N_STEPS / 50
+            if predicted > a.cap_s:
+                run_b = min(B, max(100, int(0.85 * B * a.cap_s / predicted) // 100 * 100))
         y0, mu2 = batch_ics(range(run_b))
         par = np_par(mu2)
         run_s, times, m, _ = _timed(lambda: R.rk4(y0, par, DT, N_STEPS))
@@ -260,17 +272,20 @@ def worker_jaxsync(a):
         prog = make_chunk_program(built, pattern, paths, cfg.initial, root_key, rho_fric,
                                   min(B, ENGINE_CHUNK))
         C = prog.chunk_size
-        compile_s = 0.0
         if C not in progs:   # AOT compile (its executable serves the later jit calls)
             args = jax.device_put((jnp.zeros((C, 1), built.dtype), jnp.zeros((C,), jnp.int32),
                                    jnp.ones((C,), jnp.int32)), prog.sharding)
             t0 = time.perf_counter()
             prog.fn.lower(*args).compile()
             compile_s = time.perf_counter() - t0
+            prog.compile_s, prog.batch_first = compile_s, B
             progs[C] = prog
             if C * N_STEPS < 2e6:   # a short program: one untimed call for dispatch warm-up
                 _call(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32),
                       np.ones(C, np.int32), built.dtype)
+        else:
+            compile_s = progs[C].compile_s
+        reused = compile_s is not None and C in progs and progs[C].batch_first != B
         prog = progs[C]
         _, mu2 = batch_ics(range(B))
         cidx = np.arange(B, dtype=np.int32)
@@ -288,6 +303,7 @@ def worker_jaxsync(a):
         counts = {int(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))}
         _emit(dict(impl="jaxsync", dtype=a.dtype, devices=nd, batch=B, run_batch=B,
                    computed=n_calls * C, chunk=C, calls=n_calls, compile_s=compile_s,
+                   compile_shared=reused,
                    run_s=run_s, runs=times, steps_per_s=B * N_STEPS / run_s,
                    rss_mb=_maxrss_mb(), rss_setup_mb=rss0, status_counts=counts, **m.fields(B)))
 
@@ -395,7 +411,9 @@ def run_c(exe, dtype, batch, threads, n_dump=0):
     p.returncode = os.waitstatus_to_exitcode(status)
     if p.returncode:
         raise RuntimeError(f"c_loop exited {p.returncode}")
-    return json.loads(out), ru.ru_maxrss / 1024.0, ru.ru_utime + ru.ru_stime
+    res = json.loads(out)
+    rss = res["vm_hwm_kb"] / 1024.0 if res.get("vm_hwm_kb", -1) > 0 else ru.ru_maxrss / 1024.0
+    return res, rss, ru.ru_utime + ru.ru_stime
 
 
 def measure_c(exe, dtype, batch, threads, compile_s):
@@ -431,6 +449,11 @@ def _cfg_label(r):
     return "1 dev" if r["impl"] == "diffrax" else "-"
 
 
+def _compile(r):
+    """Compile seconds; '*': the program was compiled for a smaller batch (same chunk shape)."""
+    return f"{r['compile_s']:.2f}" + ("*" if r.get("compile_shared") else "")
+
+
 def print_table(rows):
     hdr = (f"{'implementation':18s} {'dtype':7s} {'conf':6s} {'batch':>6s} {'run at':>6s} "
            f"{'compile s':>9s} {'run s':>8s} {'traj-steps/s':>12s} {'per CPU-s':>10s} "
@@ -439,7 +462,7 @@ def print_table(rows):
     print("-" * len(hdr))
     for r in rows:
         print(f"{LABEL[r['impl']]:18s} {r['dtype']:7s} {_cfg_label(r):6s} {r['batch']:>6d} "
-              f"{r['run_batch']:>6d} {r['compile_s']:9.2f} {r['run_s']:8.3f} "
+              f"{r['run_batch']:>6d} {_compile(r):>9s} {r['run_s']:8.3f} "
               f"{r['steps_per_s']:12.3g} {r.get('steps_per_cpu_s', float('nan')):10.3g} "
               f"{r['rss_mb']:8.0f} {r['cpu_util']:5.2f} "
               f"{r['others_cores']:6.2f}")
@@ -451,7 +474,7 @@ def markdown_table(rows):
            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         out.append(f"| {LABEL[r['impl']]} | {r['dtype']} | {_cfg_label(r)} | {r['batch']} | "
-                   f"{r['run_batch']} | {r['compile_s']:.2f} | {r['run_s']:.3f} | "
+                   f"{r['run_batch']} | {_compile(r)} | {r['run_s']:.3f} | "
                    f"{r['steps_per_s']:.3g} | {r.get('steps_per_cpu_s', float('nan')):.3g} | "
                    f"{r['rss_mb']:.0f} | {r['cpu_util']:.2f} | "
                    f"{r['others_cores']:.2f} |")
