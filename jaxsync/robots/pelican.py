@@ -10,6 +10,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from .._trig import sincos
 from ..types import pytree_dataclass
 from .base import RobotModel, RobotTerms
 
@@ -64,10 +65,13 @@ class Pelican(RobotModel):
         return -th4 * jnp.cos(q[0]) - th5 * jnp.cos(q[0] + q[1])
 
     def terms(self, q) -> RobotTerms:
-        # Each transcendental evaluated once (issue 4: XLA recomputed sin/cos inside fusions).
+        # sin and cos of q1, q2 from one vectorised range reduction each (_trig.sincos: XLA
+        # lowers float64 sin/cos to scalar libm calls and recomputed them in every fusion);
+        # sin(q1 + q2) by the addition theorem.
         th1, th2, th3, th4, th5 = self.theta()
-        c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
-        s1, s12 = jnp.sin(q[0]), jnp.sin(q[0] + q[1])
+        s2, c2 = sincos(q[1])
+        s1, c1 = sincos(q[0])
+        s12 = s1 * c2 + c1 * s2
         M = self._M(c2, th1, th2, th3)
         h = th2 * s2
         z = jnp.zeros_like(h)
