@@ -66,23 +66,48 @@ def inv_diag_dominant(A):
 SPECTRAL_SQUARINGS = 6
 
 
+def _matmul_fixed_order(A, B):
+    """A @ B for small square matrices as a Python-unrolled sum over k of rank-1 products:
+    every entry is accumulated k = 0, 1, ... in that order whatever the batch shape. Under
+    vmap a matmul becomes a batched dot_general, and a jnp.sum a reduce, whose blocking and
+    order XLA picks per batch shape: their rounding then depends on the chunk size (issue 4,
+    RELIABILITY B7/E1). Elementwise code does not."""
+    acc = A[:, 0:1] * B[0:1, :]
+    for k in range(1, A.shape[-1]):
+        acc = acc + A[:, k:k + 1] * B[k:k + 1, :]
+    return acc
+
+
+def _row_sum_norm(A):
+    """max_i sum_j |A_ij| (the infinity norm), summed j = 0, 1, ... in order (see above)."""
+    a = jnp.abs(A)
+    rows = a[:, 0]
+    for j in range(1, A.shape[-1]):
+        rows = rows + a[:, j]
+    m = rows[0]
+    for i in range(1, A.shape[0]):
+        m = jnp.maximum(m, rows[i])
+    return m
+
+
 def spectral_radius(J, squarings: int = SPECTRAL_SQUARINGS):
     """Upper estimate of the spectral radius of J (d, d) by Gelfand's formula,
     rho(J) <= ||J^m||^(1/m), m = 2^squarings, with renormalisation at every squaring so
-    nothing overflows. No LAPACK; jit/vmap friendly."""
-    norm = lambda A: jnp.max(jnp.sum(jnp.abs(A), axis=-1))
-    n0 = norm(J)
+    nothing overflows. No LAPACK, no reductions whose order depends on the batch shape;
+    jit/vmap friendly. A zero J gives 0, a non-finite J NaN."""
+    n0 = _row_sum_norm(J)
     safe = jnp.where(n0 > 0, n0, 1.0)
     B = J / safe
     c = jnp.log(safe)
     for _ in range(squarings):
-        B = B @ B
-        nb = norm(B)
+        B = _matmul_fixed_order(B, B)
+        nb = _row_sum_norm(B)
         nb_safe = jnp.where(nb > 0, nb, 1.0)
         B = B / nb_safe
         c = 2.0 * c + jnp.log(nb_safe)
     rho = jnp.exp(c / (2.0 ** squarings))
-    return jnp.where(n0 > 0, rho, 0.0)
+    # J = 0 -> 0; a non-finite J (bad input) -> NaN, not 0 (n0 > 0 is False for NaN).
+    return jnp.where(n0 > 0, rho, jnp.where(jnp.isfinite(n0), 0.0, jnp.nan))
 
 
 def inertia_ok(M):

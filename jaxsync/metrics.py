@@ -22,11 +22,10 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-
-from .coupling import coupling_difference
+import numpy as np
 
 __all__ = ["Status", "Thresholds", "Acc", "observe", "acc_init", "acc_update", "finalize",
-           "N_ENV", "GROWTH_CAP", "pair_indices"]
+           "envelope_bins", "N_ENV", "GROWTH_CAP", "pair_indices"]
 
 
 class Status(enum.IntEnum):
@@ -63,31 +62,50 @@ def pair_indices(p: int):
     return [(i, j) for i in range(p) for j in range(i + 1, p)]
 
 
-def observe(problem, gains, t, y, tau):
-    """Instantaneous error norms at time t. Returns a dict of arrays:
-    e (p,) ||q_i - q_d||, e_pair (P,) ||q_i - q_j|| for i < j, q_tilde (p,), z (p,) observer
-    errors, tau (p,) max |tau_i|, s_c () ||[s_dot; w; s; q_tilde]|| (34) with w = z - mu1 q_tilde
-    (pitfall 1), s = M_c e and s_dot = M_c e_dot."""
-    q_d, q_dot_d, _ = problem.trajectory.evaluate(t)
-    e = y.q - q_d
-    e_dot = y.q_dot - q_dot_d
-    p = y.q.shape[0]
-    ii, jj = zip(*pair_indices(p))
-    ii, jj = jnp.array(ii), jnp.array(jj)
-    e_pair = jnp.linalg.norm(y.q[ii] - y.q[jj], axis=-1)
-    q_tilde = y.q - y.q_hat
-    z = y.q_dot - y.v_hat
-    w = z - gains.mu1 * q_tilde
-    s = e + coupling_difference(gains.K, e)
-    s_dot = e_dot + coupling_difference(gains.K, e_dot)
-    s_c = jnp.sqrt(jnp.sum(s_dot**2) + jnp.sum(w**2) + jnp.sum(s**2) + jnp.sum(q_tilde**2))
-    return dict(e=jnp.linalg.norm(e, axis=-1), e_pair=e_pair,
-                q_tilde=jnp.linalg.norm(q_tilde, axis=-1), z=jnp.linalg.norm(z, axis=-1),
-                tau=jnp.max(jnp.abs(tau), axis=-1), s_c=s_c)
+def observe(uc, t, Y, tau):
+    """Instantaneous error measures at time t, in component form (Y, tau: p x n lists of the
+    unrolled kernel, uc its UContext). Returns a dict of arrays: SQUARED norms e2 (p,)
+    ||q_i - q_d||^2, e_pair2 (P,) ||q_i - q_j||^2 for i < j, q_tilde2 (p,), z2 (p,) observer
+    errors; tau (p,) max_k |tau_ik|; s_c () ||[s_dot; w; s; q_tilde]|| (34) with
+    w = z - mu1 q_tilde (pitfall 1), s = M_c e and s_dot = M_c e_dot.
+
+    Peaks are kept of the squares and the square root taken once at the end: sqrt is monotone
+    and correctly rounded, so sqrt(max a^2) = max sqrt(a^2) exactly, and the per-step cost is
+    one sqrt (for s_c, compared against the tolerance every step)."""
+    from .unrolled import cdiff, split
+    q, q_dot, q_hat, v_hat = Y
+    p, n = len(q), len(q[0])
+    q_d, q_dot_d, _ = (split(a) for a in uc.trajectory.evaluate(t))
+    e = [[q[i][k] - q_d[k] for k in range(n)] for i in range(p)]
+    e_dot = [[q_dot[i][k] - q_dot_d[k] for k in range(n)] for i in range(p)]
+    q_tilde = [[q[i][k] - q_hat[i][k] for k in range(n)] for i in range(p)]
+    z = [[q_dot[i][k] - v_hat[i][k] for k in range(n)] for i in range(p)]
+    sq = lambda row: sum(v * v for v in row)
+    ce, ced = cdiff(uc, e), cdiff(uc, e_dot)
+    total = 0.0
+    for i in range(p):
+        for k in range(n):
+            s_ik = e[i][k] + ce[i][k]
+            sd_ik = e_dot[i][k] + ced[i][k]
+            w_ik = z[i][k] - uc.mu1 * q_tilde[i][k]
+            total = total + sd_ik * sd_ik + w_ik * w_ik + s_ik * s_ik + q_tilde[i][k] * q_tilde[i][k]
+    pairs = pair_indices(p)
+    tau_max = []
+    for i in range(p):
+        m = jnp.abs(tau[i][0])
+        for k in range(1, n):
+            m = jnp.maximum(m, jnp.abs(tau[i][k]))
+        tau_max.append(m)
+    return dict(e2=jnp.stack([sq(e[i]) for i in range(p)]),
+                e_pair2=jnp.stack([sq([q[i][k] - q[j][k] for k in range(n)]) for i, j in pairs]),
+                q_tilde2=jnp.stack([sq(q_tilde[i]) for i in range(p)]),
+                z2=jnp.stack([sq(z[i]) for i in range(p)]),
+                tau=jnp.stack(tau_max), s_c=jnp.sqrt(total))
 
 
 class Acc(NamedTuple):
-    """Running accumulator (scan carry)."""
+    """Running accumulator (scan carry). The envelope of ||s_c|| per time bin is kept by the
+    time loop of simulate.py (a running bin maximum, written once per bin)."""
 
     peak: dict          # running max of each observation
     final: dict         # last observation
@@ -95,7 +113,6 @@ class Acc(NamedTuple):
     s_c0: Any           # ||s_c(0)||
     last_above: Any     # last time ||s_c|| > tol_abs + tol_rel ||s_c(0)|| [s]
     window_max: Any     # max ||s_c|| on the final window [T - window, T]
-    env: Any            # (N_ENV,) max ||s_c|| per time bin
     alive: Any          # bool: no blow-up so far
     t_fail: Any         # time of the blow-up (inf if none)
     fail_var: Any       # first bad state block: 0 q, 1 q_dot, 2 q_hat, 3 v_hat (-1 none)
@@ -105,27 +122,37 @@ class Acc(NamedTuple):
 def acc_init(obs0, dtype):
     z = jnp.zeros((), dtype)
     return Acc(peak=obs0, final=obs0, ise=z, s_c0=obs0["s_c"], last_above=z,
-               window_max=jnp.zeros((), dtype), env=jnp.zeros((N_ENV,), dtype).at[0].set(obs0["s_c"]),
-               alive=jnp.array(True), t_fail=jnp.array(jnp.inf, dtype), fail_var=jnp.array(-1),
+               window_max=jnp.zeros((), dtype), alive=jnp.array(True),
+               t_fail=jnp.array(jnp.inf, dtype), fail_var=jnp.array(-1, jnp.int32),
                inertia_ok=jnp.array(True))
 
 
 def acc_update(acc: Acc, obs, t, dt, T, thr: Thresholds, alive, t_fail, fail_var, M_ok):
     tol = thr.tol_abs + thr.tol_rel * acc.s_c0
     s_c = obs["s_c"]
-    k = jnp.clip(jnp.floor(t / T * N_ENV).astype(jnp.int32), 0, N_ENV - 1)
     in_window = t >= T - thr.window - 0.5 * dt
     return Acc(
         peak=jax.tree_util.tree_map(jnp.maximum, acc.peak, obs),
         final=obs,
-        ise=acc.ise + dt * jnp.sum(obs["e"] ** 2),
+        ise=acc.ise + dt * jnp.sum(obs["e2"]),
         s_c0=acc.s_c0,
         last_above=jnp.where(s_c > tol, t, acc.last_above),
         window_max=jnp.where(in_window, jnp.maximum(acc.window_max, s_c), acc.window_max),
-        env=acc.env.at[k].max(s_c),
         alive=alive, t_fail=t_fail, fail_var=fail_var,
         inertia_ok=acc.inertia_ok & M_ok,
     )
+
+
+def envelope_bins(n_steps: int):
+    """Time bins of the ||s_c|| envelope: step m = 1..n_steps (end time m dt) goes to bin
+    min(N_ENV - 1, (N_ENV m) // n_steps); the initial value s_c(0) to bin 0. Returns numpy
+    (lo, hi) of shape (N_ENV,): bin b holds steps lo[b] <= m < hi[b] (empty when n_steps <
+    N_ENV for some b)."""
+    m = np.arange(1, n_steps + 1)
+    b = np.minimum(N_ENV - 1, (N_ENV * m) // n_steps)
+    lo = np.searchsorted(b, np.arange(N_ENV), side="left") + 1
+    hi = np.searchsorted(b, np.arange(N_ENV), side="right") + 1
+    return lo.astype(np.int32), hi.astype(np.int32)
 
 
 def decay_rate(env, s_c0, T, floor):
@@ -149,27 +176,31 @@ def decay_rate(env, s_c0, T, floor):
     return jnp.where(ok, -slope, jnp.nan), jnp.where(ok, r2, jnp.nan), nw
 
 
-def finalize(acc: Acc, T, thr: Thresholds, Mc_ok, input_ok):
-    """Metrics dict and the raw status code (before finer-step confirmation)."""
+def finalize(acc: Acc, env, T, thr: Thresholds, Mc_ok, input_ok):
+    """Metrics dict and the raw status code (before finer-step confirmation). env: (N_ENV,)
+    max ||s_c|| per time bin."""
     tol = thr.tol_abs + thr.tol_rel * acc.s_c0
     dtype = acc.s_c0.dtype
     floor = 1e3 * jnp.finfo(dtype).eps * jnp.maximum(1.0, acc.peak["s_c"])
-    rate, r2, nbins = decay_rate(acc.env, acc.s_c0, T, floor)
+    rate, r2, nbins = decay_rate(env, acc.s_c0, T, floor)
     excess = acc.peak["s_c"] > GROWTH_CAP * jnp.maximum(1.0, acc.s_c0)
     blown = (~acc.alive) | excess
     converged = (~blown) & (acc.window_max <= tol)
     # Tail still decaying: last two non-empty envelope bins decrease by a clear factor.
-    tail_decaying = (acc.env[-1] < 0.5 * acc.env[-N_ENV // 8]) & (acc.env[-1] > tol)
+    tail_decaying = (env[-1] < 0.5 * env[-N_ENV // 8]) & (env[-1] > tol)
     status = jnp.where(converged, Status.CONVERGED,
                        jnp.where(blown, Status.DIVERGED,
                                  jnp.where(tail_decaying, Status.UNDECIDED, Status.BOUNDED)))
     status = jnp.where(acc.inertia_ok, status, Status.SINGULAR_INERTIA)
     status = jnp.where(Mc_ok, status, Status.SINGULAR_COUPLING)
     status = jnp.where(input_ok, status, Status.NONFINITE_INPUT).astype(jnp.uint8)
-    out = {f"peak_{k}": v for k, v in acc.peak.items()}
-    out.update({f"final_{k}": v for k, v in acc.final.items()})
+    def unsquare(obs):
+        return {(k[:-1] if k.endswith("2") else k): (jnp.sqrt(v) if k.endswith("2") else v)
+                for k, v in obs.items()}
+    out = {f"peak_{k}": v for k, v in unsquare(acc.peak).items()}
+    out.update({f"final_{k}": v for k, v in unsquare(acc.final).items()})
     out.update(ise=acc.ise, s_c0=acc.s_c0, last_above=acc.last_above, window_max=acc.window_max,
-               decay_rate=jnp.where(r2 > R2_MIN, rate, jnp.nan), decay_r2=r2, env=acc.env,
+               decay_rate=jnp.where(r2 > R2_MIN, rate, jnp.nan), decay_r2=r2, env=env,
                blown_up=blown, t_fail=acc.t_fail, fail_var=acc.fail_var, status=status,
                tol=tol)
     return out

@@ -7,38 +7,66 @@ traced, so one compiled program serves every gain set of a sweep.
 """
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
+
+import numpy as np
 
 from ._linalg import spectral_radius
 from .closed_loop import FIELDS, make_context
 from .integrate import rk4_step
-from .metrics import Thresholds, acc_init, acc_update, finalize, observe
+from .metrics import N_ENV, Thresholds, acc_init, acc_update, envelope_bins, finalize, observe
 from .types import State
+from .unrolled import (flat_field, lists_to_state, make_ucontext, split, stack, state_to_lists,
+                       urk4_step)
 
-__all__ = ["simulate", "closed_loop_rate", "state_finite"]
-
-
-def _max_abs(y: State):
-    return jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in (y.q, y.q_dot, y.q_hat, y.v_hat)])
+__all__ = ["simulate", "simulate_jit", "closed_loop_rate", "state_finite"]
 
 
 def state_finite(y: State):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(y)]))
 
 
-def _bad_blocks(y: State, cap):
-    """Per state block (q, q_dot, q_hat, v_hat): True when non-finite or |x| > cap (MuJoCo's
-    mju_isBad rule: RK4 blow-ups are often finite, e.g. 6e262)."""
-    m = _max_abs(y)
-    return ~jnp.isfinite(m) | (m > cap)
+def _bad_blocks(Y, cap):
+    """Per state block (q, q_dot, q_hat, v_hat): True when any component is non-finite or
+    |x| > cap (MuJoCo's mju_isBad rule: RK4 blow-ups are often finite, e.g. 6e262).
+    ``|x| <= cap`` is False for NaN, so one comparison per component covers both."""
+    out = []
+    for block in Y:
+        ok = None
+        for row in block:
+            for v in row:
+                o = jnp.abs(v) <= cap
+                ok = o if ok is None else ok & o
+        out.append(~ok)
+    return out
+
+
+def _stepper(controller, ctx, uc):
+    """RK4 step in component form: (t, Y, h) -> (Y_next, tau at t (p x n lists), M_ok at t).
+    The estimated-state loop runs the unrolled kernel; the full-state controller (a
+    reference, not swept at scale) wraps the array field."""
+    if controller == "observer":
+        def step(t, Y, h):
+            Y1, aux = urk4_step(t, Y, h, uc)
+            return Y1, aux["tau"], aux["M_ok"]
+        return step
+    field = FIELDS[controller]
+
+    def step(t, Y, h):
+        y1, aux = rk4_step(field, t, lists_to_state(Y), h, ctx)
+        return state_to_lists(y1), split(aux["tau"]), aux["M_ok"]
+    return step
 
 
 def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controller="observer",
-             n_steps: int, substeps: int = 1, record_every: int = 0):
+             n_steps: int, substeps=1, record_every: int = 0):
     """Integrate the closed loop over [0, n_steps dt] with RK4 at h = dt / substeps.
+
+    substeps: a Python int (static), or a traced integer scalar that is the same for every
+    element of a batch (the sweep engine's finer-step confirmations reuse one compiled program
+    with it; because it is not batched, the stage times, q_d(t) and the disturbance are
+    computed once per batch, not once per trajectory).
 
     Returns (metrics, trajectory). ``trajectory`` is None unless ``record_every > 0`` (then
     n_steps must be a multiple of it): a dict of arrays with a leading time axis of
@@ -47,71 +75,95 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     A run that blows up (non-finite or |x| > cap) is frozen at its last good state (so it
     cannot poison anything downstream) and its metrics say when and where it failed.
     """
-    field = FIELDS[controller]
     ctx = make_context(problem, gains)
+    uc = make_ucontext(problem, gains, ctx.M_c_inv)
+    step = _stepper(controller, ctx, uc)
     dtype = y0.q.dtype
     dt = jnp.asarray(dt, dtype)
-    # substeps may be a Python int (static: the inner loop is a scan) or a traced integer (the
-    # sweep engine's finer-step confirmations reuse the same compiled program).
-    h = dt / (jnp.asarray(substeps).astype(dtype) if not isinstance(substeps, int) else substeps)
+    static_sub = isinstance(substeps, int)
+    h = dt / (substeps if static_sub else jnp.asarray(substeps).astype(dtype))
     T = dt * n_steps
     cap = jnp.asarray(thresholds.cap, dtype)
     input_ok = state_finite(y0) & jnp.all(jnp.stack(
         [jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves((gains, problem))]))
     Mc_ok = jnp.all(jnp.isfinite(ctx.M_c_inv))
 
-    _, aux0 = field(jnp.zeros((), dtype), y0, ctx)
-    obs0 = observe(problem, gains, jnp.zeros((), dtype), y0, aux0["tau"])
+    Y0 = state_to_lists(y0)
+    _, tau0, _ = step(jnp.zeros((), dtype), Y0, h)
+    obs0 = observe(uc, jnp.zeros((), dtype), Y0, tau0)
     acc0 = acc_init(obs0, dtype)
 
-    def one_dt(carry, k):
-        y, acc = carry
-        t = k.astype(dtype) * dt
-
-        def sub(i, y_):
-            y_next, _ = rk4_step(field, t + i.astype(dtype) * h, y_, h, ctx)
-            return y_next
-
-        # The first substep's first stage gives tau(t) and the inertia check at t for free
-        # (no extra vector-field or model evaluation per output step).
-        y_first, aux = rk4_step(field, t, y, h, ctx)
-        y_new = jax.lax.fori_loop(1, substeps, sub, y_first)
-        bad = _bad_blocks(y_new, cap)
-        now_bad = acc.alive & jnp.any(bad)
+    def advance(Y, acc, m):
+        """Step m = 1..n_steps: from t = (m - 1) dt to t + dt. Returns (Y, acc, tau at t)."""
+        t = (m - 1).astype(dtype) * dt
+        # The first substep's first stage gives tau(t) and the inertia check at t for free.
+        Y_first, tau, M_ok = step(t, Y, h)
+        Y_new = jax.lax.fori_loop(1, substeps,
+                                  lambda i, Y_: step(t + i.astype(dtype) * h, Y_, h)[0], Y_first)
+        bad = _bad_blocks(Y_new, cap)
+        any_bad = bad[0] | bad[1] | bad[2] | bad[3]
+        now_bad = acc.alive & any_bad
         alive = acc.alive & ~now_bad
         t1 = t + dt
         t_fail = jnp.where(now_bad, t1, acc.t_fail)
-        fail_var = jnp.where(now_bad, jnp.argmax(bad), acc.fail_var)
+        first_bad = jnp.where(bad[0], 0, jnp.where(bad[1], 1, jnp.where(bad[2], 2, 3)))
+        fail_var = jnp.where(now_bad, first_bad, acc.fail_var).astype(jnp.int32)
         # Freeze a failed run at its last good state (the "double where" keeps NaNs out).
-        y_keep = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), y_new, y)
-        obs = observe(problem, gains, t1, y_keep, aux["tau"])
-        acc = acc_update(acc, obs, t1, dt, T, thresholds, alive, t_fail, fail_var, aux["M_ok"])
-        return (y_keep, acc), (y_keep, aux["tau"])
+        Y_keep = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), Y_new, Y)
+        obs = observe(uc, t1, Y_keep, tau)
+        acc = acc_update(acc, obs, t1, dt, T, thresholds, alive, t_fail, fail_var, M_ok)
+        return Y_keep, acc, tau
 
+    lo, hi = envelope_bins(n_steps)
     if record_every and record_every > 0:
         if n_steps % record_every:
             raise ValueError(f"n_steps={n_steps} is not a multiple of record_every={record_every}")
         n_rec = n_steps // record_every
+        bin_of = jnp.asarray(np.minimum(N_ENV - 1, (N_ENV * np.arange(n_steps + 1)) // n_steps),
+                             jnp.int32)
+
+        def one(carry, m):
+            Y, acc, env = carry
+            Y, acc, tau = advance(Y, acc, m)
+            env = env.at[bin_of[m]].max(acc.final["s_c"])
+            return (Y, acc, env), (Y, tau)
 
         def block(carry, b):
-            carry, ys = jax.lax.scan(one_dt, carry, b * record_every + jnp.arange(record_every))
+            carry, ys = jax.lax.scan(one, carry, b * record_every + 1 + jnp.arange(record_every))
             return carry, jax.tree_util.tree_map(lambda a: a[-1], ys)
 
-        (y_end, acc), (ys, taus) = jax.lax.scan(block, (y0, acc0), jnp.arange(n_rec))
+        env0 = jnp.zeros((N_ENV,), dtype).at[0].set(obs0["s_c"])
+        (Y_end, acc, env), (Ys, taus) = jax.lax.scan(block, (Y0, acc0, env0), jnp.arange(n_rec))
+        # Each recorded component has the sample axis last after stacking: move it first.
+        time_first = lambda a: jnp.moveaxis(a, -1, 0)
+        ys = jax.tree_util.tree_map(time_first, lists_to_state(Ys))
+        taus = time_first(stack(taus))
         t_rec = jnp.arange(n_rec + 1, dtype=dtype) * (dt * record_every)
         cat = lambda a0, a: jnp.concatenate([a0[None], a], axis=0)
         q_d = jax.vmap(lambda t: problem.trajectory.evaluate(t)[0])(t_rec)
         traj = dict(t=t_rec, q=cat(y0.q, ys.q), q_dot=cat(y0.q_dot, ys.q_dot),
                     q_hat=cat(y0.q_hat, ys.q_hat), v_hat=cat(y0.v_hat, ys.v_hat), q_d=q_d,
-                    tau=cat(aux0["tau"], taus))
+                    tau=cat(stack(tau0), taus))
     else:
-        def step_only(carry, k):
-            carry, _ = one_dt(carry, k)
-            return carry, None
+        # Envelope bins as an outer loop: a running bin maximum in the carry, written once per
+        # bin (no per-step scatter into the (N_ENV,) array).
+        def bin_body(carry, b_lo_hi):
+            Y, acc = carry
+            b, lo_b, hi_b = b_lo_hi
+            start = jnp.where(b == 0, obs0["s_c"], jnp.zeros((), dtype))
 
-        (y_end, acc), _ = jax.lax.scan(step_only, (y0, acc0), jnp.arange(n_steps))
+            def inner(m, c):
+                Y_, acc_, mx = c
+                Y_, acc_, _ = advance(Y_, acc_, m)
+                return Y_, acc_, jnp.maximum(mx, acc_.final["s_c"])
+
+            Y, acc, mx = jax.lax.fori_loop(lo_b, hi_b, inner, (Y, acc, start))
+            return (Y, acc), mx
+
+        (Y_end, acc), env = jax.lax.scan(
+            bin_body, (Y0, acc0), (jnp.arange(N_ENV), jnp.asarray(lo), jnp.asarray(hi)))
         traj = None
-    metrics = finalize(acc, T, thresholds, Mc_ok, input_ok)
+    metrics = finalize(acc, env, T, thresholds, Mc_ok, input_ok)
     return metrics, traj
 
 
@@ -124,10 +176,15 @@ def closed_loop_rate(problem, gains, y: State, t, controller="observer"):
     (Gelfand upper estimate, a few percent high; see _linalg.spectral_radius):
     the fastest local time scale, used to choose RK4 substeps (h rho <= 0.5) and to decide
     which runs need finer-step confirmation (rule v2)."""
-    field = FIELDS[controller]
     ctx = make_context(problem, gains)
     flat, unravel = jax.flatten_util.ravel_pytree(y)
-    J = jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(field(t, unravel(v), ctx)[0])[0])(flat)
+    if controller == "observer":
+        uc = make_ucontext(problem, gains, ctx.M_c_inv)
+        p, n = y.q.shape
+        J = jax.jacfwd(lambda v: flat_field(t, v, uc, p, n))(flat)
+    else:
+        field = FIELDS[controller]
+        J = jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(field(t, unravel(v), ctx)[0])[0])(flat)
     return spectral_radius(J)
 
 

@@ -1,0 +1,112 @@
+"""The unrolled component-form kernel (jaxsync.unrolled) against the array form of the same
+equations (jaxsync.closed_loop.estimated_state_field): random states, gains, p in {2, 3},
+mismatched models, friction, disturbances, the n = 4 serial chain (Cholesky path)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import helpers as H
+from jaxsync._linalg import inertia_ok
+from jaxsync.closed_loop import estimated_state_field, make_context
+from jaxsync.integrate import rk4_step
+from jaxsync.robots import cft_standin, no_friction
+from jaxsync.simulate import closed_loop_rate
+from jaxsync.trajectory import Sinusoids
+from jaxsync.types import Disturbance, Gains, State, Team
+from jaxsync.unrolled import (flat_field, lists_to_state, make_ucontext, split, state_to_lists,
+                              ufield, urk4_step, _inertia_ok)
+
+#: The two forms evaluate the same expressions with sums in a different order (p > 2 coupling
+#: sums, the unrolled Coriolis contraction): agreement to a few hundred ulps of the largest
+#: component of each output (float64).
+FORM_RTOL = 1e-12
+
+rng = np.random.default_rng(11)
+
+
+def _rand(shape, scale=1.0):
+    return jnp.asarray(rng.normal(size=shape) * scale)
+
+
+def _case(p, n=2, mismatch=False, friction=False, disturbance=False, family="pelican"):
+    if family == "pelican":
+        plant = H.pelican_team(scales=(1.0,) * p,
+                               friction=H.illustrative_friction(p) if friction else None)
+        model = H.pelican_team(scales=tuple(1.0 + 0.15 * i for i in range(p)),
+                               friction=H.illustrative_friction(p) if friction else None) if mismatch else None
+    else:
+        robot = H.stack([cft_standin()] * p)
+        plant = Team(robot=robot, friction=H.stack([no_friction(n)] * p))
+        model = None
+        traj = Sinusoids(offset=_rand((n,)), amp=_rand((n, 2), 0.3), freq=jnp.abs(_rand((n, 2))) + 1.0,
+                         phase=_rand((n, 2)))
+    dist = (Disturbance(d0=_rand((p, n)), amp=_rand((p, n)), omega=jnp.abs(_rand((p, n))) + 1.0,
+                        phase=_rand((p, n))) if disturbance else H.zero_disturbance(p, n))
+    prob = H.problem(plant=plant, model=model, disturbance=dist,
+                     trajectory=traj if family != "pelican" else None)
+    K = jnp.asarray(rng.uniform(0.0, 3.0, size=(p, p, n))) * (1.0 - jnp.eye(p))[:, :, None]
+    g = Gains(K_p=jnp.asarray(rng.uniform(1, 20, p)), K_d=jnp.asarray(rng.uniform(0.5, 3, p)),
+              mu1=jnp.asarray(37.0), mu2=jnp.asarray(5100.0), K=K,
+              friction_comp=jnp.asarray(1.0 if friction else 0.0))
+    y = State(q=_rand((p, n)), q_dot=_rand((p, n)), q_hat=_rand((p, n)), v_hat=_rand((p, n)))
+    return prob, g, y
+
+
+CASES = [dict(p=2), dict(p=3, mismatch=True), dict(p=2, friction=True, disturbance=True),
+         dict(p=3, mismatch=True, friction=True, disturbance=True),
+         dict(p=2, n=4, family="cft")]
+
+
+def _close(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    np.testing.assert_allclose(a, b, rtol=0, atol=FORM_RTOL * max(1.0, float(np.max(np.abs(b)))))
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(f"{k}{v}" for k, v in c.items()))
+def test_field_and_step_equal_array_form(case):
+    prob, g, y = _case(**case)
+    ctx = make_context(prob, g)
+    uc = make_ucontext(prob, g, ctx.M_c_inv)
+    t = jnp.asarray(0.731)
+    dy, aux = jax.jit(estimated_state_field)(t, y, ctx)
+    dY, uaux = jax.jit(ufield)(t, state_to_lists(y), uc)
+    du = lists_to_state(dY)
+    for a, b in zip(jax.tree_util.tree_leaves(du), jax.tree_util.tree_leaves(dy)):
+        _close(a, b)
+    _close(jnp.stack([jnp.stack(r) for r in uaux["tau"]]), aux["tau"])
+    assert bool(uaux["M_ok"]) == bool(aux["M_ok"]) is True
+    # one RK4 step, same tableau and arithmetic
+    h = jnp.asarray(1e-3)
+    y1, _ = jax.jit(lambda t, y: rk4_step(estimated_state_field, t, y, h, ctx))(t, y)
+    Y1, _ = jax.jit(lambda t, Y: urk4_step(t, Y, h, uc))(t, state_to_lists(y))
+    for a, b in zip(jax.tree_util.tree_leaves(lists_to_state(Y1)), jax.tree_util.tree_leaves(y1)):
+        _close(a, b)
+
+
+def test_flat_field_jacobian_equals_array_jacobian():
+    prob, g, y = _case(p=2, friction=True)
+    ctx = make_context(prob, g)
+    uc = make_ucontext(prob, g, ctx.M_c_inv)
+    flat, unravel = jax.flatten_util.ravel_pytree(y)
+    t = jnp.asarray(0.2)
+    Ja = jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(
+        estimated_state_field(t, unravel(v), ctx)[0])[0])(flat)
+    Ju = jax.jacfwd(lambda v: flat_field(t, v, uc, 2, 2))(flat)
+    _close(Ju, Ja)
+    rho = closed_loop_rate(prob, g, y, t)
+    assert np.isfinite(float(rho)) and float(rho) > 0
+
+
+def test_split_stack_roundtrip_and_inertia_check():
+    a = _rand((2, 3, 4))
+    np.testing.assert_array_equal(np.asarray(jnp.stack([jnp.stack([jnp.stack(r) for r in m])
+                                                         for m in split(a)])), np.asarray(a))
+    # SPD, singular and non-finite inertia matrices, n = 2 and n = 4: same verdict as the
+    # array form's _linalg.inertia_ok.
+    for M in (jnp.eye(2) * 2.0, jnp.array([[1.0, 1.0], [1.0, 1.0]]), jnp.array([[1.0, jnp.nan], [0.0, 1.0]]),
+              jnp.eye(4) + 0.1, jnp.diag(jnp.array([1.0, 1.0, 1.0, 1e-20])), -jnp.eye(4)):
+        assert bool(_inertia_ok(split(M))) == bool(inertia_ok(M))
+
+
+import jax.flatten_util  # noqa: E402
