@@ -3,10 +3,10 @@
 Trajectory-steps per second (= trajectories x 5000 / run seconds) at batch 1, 100, 1000 and
 10 000, float64 and float32, side by side in one run:
 
-- jaxsync engine kernel: ``jaxsync.sweep.engine.make_chunk_program`` + ``_call``, the sweep's
-  production path (jit(shard_map(vmap(element))): per element the IC sampler, the
-  closed-loop rate (jacfwd + spectral radius), ``simulate`` with its online metrics, the
-  result fields copied to the host), on the quickstart-like problem built from
+- jaxsync engine kernel: ``jaxsync.sweep.engine.make_chunk_program`` + ``_call`` + ``_rates``,
+  the sweep's production path (jit(shard_map(vmap(element))): per element the IC sampler,
+  ``simulate`` (the unrolled kernel) with its online metrics, the result fields copied to the
+  host; and the per-row closed-loop rate program (jacfwd + spectral radius)), on the quickstart-like problem built from
   ``configs/pelican_pair.yaml`` with friction off (T = 5 s, dt = 1 ms, 1 substep, mu2 swept per
   element); rule-v2 confirmation runs are not part of it. Run with one host device per core
   (what ``jaxsync sweep`` sets on CPU: ``--xla_force_host_platform_device_count``) and with 1
@@ -256,7 +256,7 @@ def worker_jaxsync(a):
     import jax.numpy as jnp
     from jaxsync.coupling import topology_pattern
     from jaxsync.sweep import spec as S
-    from jaxsync.sweep.engine import _call, _friction_rate, _pad, make_chunk_program
+    from jaxsync.sweep.engine import _call, _friction_rate, _pad, _rates, make_chunk_program
 
     cfg, built = _build_problem(a.dtype)
     assert built.n_steps == N_STEPS and built.substeps == 1
@@ -273,16 +273,19 @@ def worker_jaxsync(a):
                                   min(B, ENGINE_CHUNK))
         C = prog.chunk_size
         if C not in progs:   # AOT compile (its executable serves the later jit calls)
-            args = jax.device_put((jnp.zeros((C, 1), built.dtype), jnp.zeros((C,), jnp.int32),
-                                   jnp.ones((C,), jnp.int32)), prog.sharding)
+            args = jax.device_put((jnp.zeros((C, 1), built.dtype), jnp.zeros((C,), jnp.int32)),
+                                  prog.sharding)
+            sub = jax.device_put(jnp.asarray(1, jnp.int32), prog.replicated)
             t0 = time.perf_counter()
-            prog.fn.lower(*args).compile()
+            prog.fn.lower(*args, sub).compile()
+            # the per-row rate program (rho, compute_chunk's second call): compiled by a
+            # first call, counted with the compile time
+            _rates(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), built.dtype)
             compile_s = time.perf_counter() - t0
             prog.compile_s, prog.batch_first = compile_s, B
             progs[C] = prog
             if C * N_STEPS < 2e6:   # a short program: one untimed call for dispatch warm-up
-                _call(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32),
-                      np.ones(C, np.int32), built.dtype)
+                _call(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), 1, built.dtype)
         else:
             compile_s = progs[C].compile_s
         reused = compile_s is not None and C in progs and progs[C].batch_first != B
@@ -294,7 +297,8 @@ def worker_jaxsync(a):
             status = []
             for s0 in range(0, B, C):
                 v, c = mu2[s0:s0 + C, None], cidx[s0:s0 + C]
-                out = _call(prog, _pad(v, C), _pad(c, C), np.ones(C, np.int32), built.dtype)
+                out = _call(prog, _pad(v, C), _pad(c, C), 1, built.dtype)
+                _rates(prog, _pad(v, C), _pad(c, C), built.dtype)   # rho, as compute_chunk
                 status.append(out["status"][:len(c)])
             return np.concatenate(status)
 

@@ -1,7 +1,7 @@
 """Telling integrator instability from controller divergence: rule v2 (RELIABILITY §0 item 3).
 
 A run that blew up, or whose step h is outside RK4's accuracy regime (h rho > 0.5), is rerun at
-h1 = min(h/2, 0.5/rho) and at h1/2:
+h1 = min(h/2, 0.5/rho) (rounded down to h / 2^j) and at h1/2:
   both finer runs blow up      -> DIVERGED (the controller, not the integrator)
   neither finer run blows up   -> INTEGRATOR_UNSTABLE if the original blew up; otherwise the
                                   original status, or UNDER_RESOLVED if its metrics differ from
@@ -34,10 +34,15 @@ def needs_confirmation(status, h, rho):
 
 
 def confirmation_substeps(dt: float, substeps: int, rho: float) -> tuple[int, int]:
-    """Substeps per dt of the two confirmation runs: h1 = min(h/2, 0.5/rho) and h1/2."""
+    """Substeps per dt of the two confirmation runs: h1 <= min(h/2, 0.5/rho) and h1/2.
+
+    h1 is rounded DOWN to h / 2^j (the smallest j >= 1 with h / 2^j <= min(h/2, 0.5/rho)), so
+    it is still inside RK4's accuracy regime, and the confirmations of a whole chunk fall into
+    a few step sizes: the sweep engine runs one batch per step size."""
     h = dt / substeps
     h1 = min(h / 2.0, ACCURACY_LIMIT / rho) if rho > 0 and math.isfinite(rho) else h / 2.0
-    s1 = max(2 * substeps, math.ceil(dt / h1 - 1e-9))
+    need = max(2 * substeps, math.ceil(dt / h1 - 1e-9))
+    s1 = substeps * 2 ** max(1, math.ceil(math.log2(need / substeps) - 1e-12))
     return s1, 2 * s1
 
 

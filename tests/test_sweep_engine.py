@@ -15,13 +15,15 @@ Cost control (CI: 2 cores, this file <= 4 min): few distinct compiled chunk prog
   4 ICs = 48 runs at 8 substeps (7 chunks of ~0.3 s, slow enough to land a kill between
   chunks; no confirmations).
 
-Findings (reported to the lead, see the xfail reasons): on CPU the results are bitwise equal
-across chunk sizes 2..8, but NOT bitwise (i) between a chunk and a loop of single runs (B7),
-(ii) between chunk size 1 (per-device batch 1) and larger chunks, nor for h_rho between chunks
-<= 8 and >= 16 (E1), (iii) between 1 and 4 devices (E2). The differences are a few ulps that
-grow along the trajectory (measured <= 2e-11 relative); status codes are identical. The
-passing tests check statuses exactly and floats to LAYOUT_RTOL; the strict xfails pin the
-bitwise contract so that they flip when the engine is fixed.
+Bitwise contract: results are bitwise identical across chunk sizes (1, 7, 64) and device
+counts (1 vs 4), confirmations included (E1, E2). What makes it hold: the sweep kernel is
+elementwise (jaxsync.unrolled, jaxsync._trig; the spectral-radius estimate sums in a fixed
+order), so no reduction or matmul whose order XLA picks per batch shape is left; and every
+device runs a batch of at least engine.MIN_ROWS_PER_DEVICE = 2 rows, because at one row XLA
+compiles scalar code that rounds differently. The same scalar-code effect makes a loop of
+UNBATCHED single runs differ from a chunk by a few ulps that grow along the trajectory (B7,
+<= 2e-10 relative on chaotic rows): test_b7 checks statuses exactly and floats to LAYOUT_RTOL,
+and a strict xfail pins the bitwise B7 claim so that it flips if XLA's codegen changes.
 """
 from __future__ import annotations
 
@@ -69,12 +71,11 @@ N_KILL_CHUNKS = -(-N_KILL // SUB_CHUNK)
 
 #: per-run fields that are codes/counts: always compared exactly.
 EXACT_FIELDS = ("status", "confirmed", "substeps")
-#: relative tolerance for float results across batch layouts (chunk size, device count, vmap
-#: vs a single run), where they are not bitwise. The layouts round differently by an ulp here
-#: and there and the trajectory amplifies it with the number of RK4 steps. Measured on the
-#: 2-core CPU: <= 5e-12 (chunk 1 vs 7; vmap vs single runs), <= 7e-12 (1 vs 4 devices), up
-#: to 2e-11 for rows confirmed at 32 substeps (16000 RK4 steps), <= 2e-15 (h_rho, chunk 64
-#: vs 7). 1e-9 leaves a >= 50x margin and is 1e7 below rule v2's METRIC_RTOL (1 %).
+#: relative tolerance for float results of a loop of unbatched single runs against a chunk
+#: (B7), which are not bitwise: the scalar program rounds differently by an ulp here and there
+#: and the trajectory amplifies it with the number of RK4 steps. Measured on the 2-core CPU
+#: with the unrolled kernel: <= 2e-10 relative (final ||s_c|| of chaotic rows after 500 steps).
+#: 1e-9 leaves a 5x margin and is 1e7 below rule v2's METRIC_RTOL (1 %).
 LAYOUT_RTOL = 1e-9
 #: absolute floor for values that are ~0 (decay_rate differences near 0, last_above at 0).
 LAYOUT_ATOL = 1e-300
@@ -234,7 +235,8 @@ def layouts(ref, tmp_path_factory):
         out = tmp_path_factory.mktemp(f"cs{cs}") / "out"
         rc, _, err = run_cli(SWEEP, "-o", out, "--chunk-size", cs, "--no-plot")
         assert rc == 0, err
-        assert f"{-(-N_REF // cs)} of {-(-N_REF // cs)} chunks to compute" in err
+        eff = max(cs, E.MIN_ROWS_PER_DEVICE)               # 1 device here
+        assert f"{-(-N_REF // eff)} of {-(-N_REF // eff)} chunks to compute" in err
         res[cs] = per_run(out)
     return res
 
@@ -295,47 +297,29 @@ def test_b7_chunk_equals_loop_of_single_runs(ref, loop_runs):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "RELIABILITY B7 bitwise (vmap(sim)(batch) == [sim(x) for x in batch]) fails for the real "
-    "model on CPU: jit(shard_map(vmap(element))) and jit(element) round differently (peak_s_c, "
-    "final_s_c, window_max, ise, final_e, peak_e_pair; <= 5e-12 rel); statuses and s_c0 agree"))
+    "RELIABILITY B7 bitwise (vmap(sim)(batch) == [sim(x) for x in batch]) fails on CPU: an "
+    "unbatched jit(element) is compiled to scalar code that rounds differently from the "
+    "vectorised program (identical after 1 RK4 step, ~1 ulp apart after 5, <= 2e-10 rel after "
+    "500 on chaotic rows); statuses and s_c0 agree. Batched layouts ARE bitwise equal (E1, E2)"))
 def test_b7_bitwise(ref, loop_runs):
     assert_bitwise(ref.arrays, loop_runs, B7_FIELDS)
 
 
 # ------------------------------------------------------------------------------ E1 / E2
 
-def test_e1_chunk_sizes_1_7_64(layouts, devices):
-    for cs in (1, 64):
-        assert_layout_close(layouts[REF_CHUNK], layouts[cs])
-    # what does hold bitwise: the same layout in-process and in a subprocess
+def test_e1_same_layout_in_process_and_subprocess(layouts, devices):
     assert_bitwise(layouts[REF_CHUNK], devices[1])
 
 
-@pytest.mark.parametrize("cs", [
-    pytest.param(1, marks=pytest.mark.xfail(strict=True, reason=(
-        "RELIABILITY E1 bitwise fails for chunk size 1 (per-device batch 1): vs chunk 7, "
-        "peak_s_c/final_s_c/window_max/ise/final_e/peak_e_pair/h_rho differ (<= 5e-12 rel); "
-        "XLA drops the size-1 batch dim and compiles another program"))),
-    pytest.param(64, marks=pytest.mark.xfail(strict=True, reason=(
-        "RELIABILITY E1 bitwise fails for chunk size 64: vs chunk 7, h_rho differs (<= 2e-15 "
-        "rel): the batched 16x16 matmuls of _linalg.spectral_radius round differently for "
-        "batches >= 16; chunk sizes 2..8 agree bitwise"))),
-])
+@pytest.mark.parametrize("cs", [1, 64])
 def test_e1_bitwise(layouts, cs):
+    """RELIABILITY E1: bitwise identical for chunk sizes 1, 7 and 64 (chunk size 1 runs as a
+    padded per-device batch of engine.MIN_ROWS_PER_DEVICE = 2)."""
     assert_bitwise(layouts[REF_CHUNK], layouts[cs])
 
 
 def test_e2_one_vs_four_devices(devices):
     assert (devices[1]["confirmed"] == 1).any()                 # the confirmation path too
-    assert_layout_close(devices[1], devices[4])
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "RELIABILITY E2 bitwise 1 vs 4 host devices fails: the shard_map program compiled for 4 "
-    "devices (per-device batch 2) rounds differently from the 1-device one (peak_s_c, "
-    "final_s_c, window_max, ise, final_e, peak_e_pair, h_rho; <= 7e-12 rel), although one "
-    "device at batch 2 and 8 agree bitwise"))
-def test_e2_bitwise(devices):
     assert_bitwise(devices[1], devices[4])
 
 

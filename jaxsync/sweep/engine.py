@@ -33,6 +33,8 @@ __all__ = ["SWEEPABLE", "element_gains", "ChunkProgram", "run_sweep", "RESULT_FI
 
 #: gain paths a sweep may vary; gains.scale multiplies K_d, mu1 and mu2 jointly.
 SWEEPABLE = ("gains.K_p", "gains.K_d", "gains.mu1", "gains.mu2", "gains.coupling", "gains.scale")
+#: smallest per-device batch of a chunk program (see _shard_program).
+MIN_ROWS_PER_DEVICE = 2
 #: finer-step confirmations above this many substeps per dt are not run; such elements keep
 #: UNDER_RESOLVED (bounded) or UNDECIDED (blown up) instead of an unconfirmed verdict.
 MAX_CONFIRM_SUBSTEPS = 1024
@@ -41,8 +43,8 @@ RESULT_FIELDS = {
     "status": np.uint8, "peak_s_c": np.float64, "final_s_c": np.float64, "s_c0": np.float64,
     "window_max": np.float64, "decay_rate": np.float64, "ise": np.float64,
     "peak_tau": np.float64, "final_e": np.float64, "peak_e_pair": np.float64,
-    "t_fail": np.float64, "last_above": np.float64, "h_rho": np.float64,
-    "confirmed": np.uint8, "substeps": np.int32,
+    "t_fail": np.float64, "fail_var": np.int8, "last_above": np.float64, "h_rho": np.float64,
+    "raw_status": np.uint8, "confirmed": np.uint8, "substeps": np.int32,
 }
 
 
@@ -78,6 +80,53 @@ class ChunkProgram:
     chunk_size: int
     n_devices: int
     sharding: Any
+    replicated: Any = None
+    consts: Any = None
+    rate_fn: Callable = None
+    rate_device: Any = None
+    rate_consts: Any = None
+
+
+def element_consts(built, pattern, root_key, rho_fric: float) -> dict:
+    """What every element of a sweep shares, as a pytree passed to the chunk program as a
+    traced (replicated) argument: problem, base gains, coupling pattern, IC root key,
+    thresholds, friction time scale."""
+    import jax.numpy as jnp
+    dtype = built.dtype
+    return dict(problem=built.problem, base=built.gains, pattern=pattern, key=root_key,
+                thr=type(built.thresholds)(*(jnp.asarray(v, dtype) for v in built.thresholds)),
+                rho_fric=jnp.asarray(rho_fric, dtype))
+
+
+def run_element(k: dict, gains, xi, radius, substeps, *, family: str, dt: float, n_steps: int,
+                controller: str) -> dict:
+    """One sweep element from its gains and error-space initial condition xi (4, p, n): the
+    simulation's online metrics as the per-run result fields (without rho, see rate_element)."""
+    import jax.numpy as jnp
+
+    from ..simulate import simulate
+    from . import spec as S
+    y0 = S.state_from_xi(k["problem"].trajectory, xi, family)
+    m, _ = simulate(k["problem"], gains, y0, dt, k["thr"], controller=controller,
+                    n_steps=n_steps, substeps=substeps)
+    return dict(status=m["status"], peak_s_c=m["peak_s_c"], final_s_c=m["final_s_c"],
+                s_c0=m["s_c0"], window_max=m["window_max"], decay_rate=m["decay_rate"],
+                ise=m["ise"], peak_tau=jnp.max(m["peak_tau"]), final_e=jnp.max(m["final_e"]),
+                peak_e_pair=jnp.max(m["peak_e_pair"]), t_fail=m["t_fail"],
+                fail_var=m["fail_var"], last_above=m["last_above"], radius=radius)
+
+
+def rate_element(k: dict, gains, xi, *, family: str, controller: str):
+    """rho [1/s]: the closed-loop spectral radius at t = 0 of one element (Jacobian by
+    jacfwd, Gelfand estimate), at least the friction time scale; decides confirmations."""
+    import jax.numpy as jnp
+
+    from ..simulate import closed_loop_rate
+    from . import spec as S
+    problem = k["problem"]
+    y0 = S.state_from_xi(problem.trajectory, xi, family)
+    return jnp.maximum(closed_loop_rate(problem, gains, y0, jnp.zeros((), xi.dtype), controller),
+                       k["rho_fric"])
 
 
 def make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric: float,
@@ -85,56 +134,86 @@ def make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric: float
     """Build jit(vmap(element)) for a sweep, sharded over ``devices`` along the batch axis.
 
     The element function maps (swept values, ic index, substeps) -> result fields."""
-    import jax
-    import jax.numpy as jnp
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    from ..simulate import closed_loop_rate, simulate
     from . import spec as S
 
-    problem, base, thr = built.problem, built.gains, built.thresholds
     dtype = built.dtype
     n_steps, controller, dt = built.n_steps, built.controller, built.dt
     p, n = built.p, built.n
+    consts = element_consts(built, pattern, root_key, rho_fric)
 
-    def element(vals, c, substeps):
-        gains = element_gains(base, pattern, dict(zip(paths, vals)))
-        xi, radius = S.sample_ic(ic_spec, root_key, c, p, n, dtype)
-        y0 = S.state_from_xi(problem.trajectory, xi, ic_spec.family)
-        rho = jnp.maximum(closed_loop_rate(problem, gains, y0, jnp.zeros((), dtype), controller),
-                          jnp.asarray(rho_fric, dtype))
-        m, _ = simulate(problem, gains, y0, dt, thr, controller=controller, n_steps=n_steps,
-                        substeps=substeps)
-        h = dt / substeps.astype(dtype)
-        return dict(status=m["status"], peak_s_c=m["peak_s_c"], final_s_c=m["final_s_c"],
-                    s_c0=m["s_c0"], window_max=m["window_max"], decay_rate=m["decay_rate"],
-                    ise=m["ise"], peak_tau=jnp.max(m["peak_tau"]), final_e=jnp.max(m["final_e"]),
-                    peak_e_pair=jnp.max(m["peak_e_pair"]), t_fail=m["t_fail"],
-                    last_above=m["last_above"], h_rho=h * rho, rho=rho, radius=radius)
+    def setup(vals, c, k):
+        gains = element_gains(k["base"], k["pattern"], dict(zip(paths, vals)))
+        xi, radius = S.sample_ic(ic_spec, k["key"], c, p, n, dtype)
+        return gains, xi, radius
+
+    def element(vals, c, substeps, k):
+        gains, xi, radius = setup(vals, c, k)
+        return run_element(k, gains, xi, radius, substeps, family=ic_spec.family, dt=dt,
+                           n_steps=n_steps, controller=controller)
+
+    def rate(vals, c, k):
+        gains, xi, _ = setup(vals, c, k)
+        return rate_element(k, gains, xi, family=ic_spec.family, controller=controller)
+
+    return _shard_program(element, rate, consts, chunk_size, devices)
+
+
+def _shard_program(element, rate, consts, chunk_size: int, devices=None) -> ChunkProgram:
+    """jit(shard_map(vmap(element))) with element(vals, index, substeps, consts): vals and
+    index are split over the devices along the batch axis; substeps is ONE traced integer for
+    the whole call and consts (problem, base gains, pattern, IC key, thresholds: a pytree) are
+    traced arguments too, both replicated. Traced, not closed over: XLA would constant-fold
+    closure constants with its own evaluator on some programs and not on others (measured:
+    the 1-device and the multi-device programs then rounded q_d(t) differently), and one
+    program serves the main run and every finer-step confirmation; because substeps is not
+    batched, the stage times and q_d(t) are computed once per batch, not per trajectory.
+
+    rate(vals, index, consts) -> rho runs as its own jit(vmap) on the first device: it is
+    cheap (once per row, no time loop), and its Jacobian code rounded differently inside the
+    multi-device program than inside the 1-device one (measured, ~1e-15); run apart, rho and
+    everything decided from it do not depend on the device count."""
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     devices = list(devices) if devices is not None else jax.local_devices()
     nd = len(devices)
-    chunk_size = int(math.ceil(chunk_size / nd) * nd)  # shards must be equal
+    # Shards must be equal, and at least MIN_ROWS_PER_DEVICE long: with one row per device
+    # XLA drops the batch dimension and compiles scalar code that rounds differently from the
+    # vectorised program (measured: ~1e-11 relative after 500 steps), which would make results
+    # depend on the chunk size and the device count (RELIABILITY E1/E2).
+    chunk_size = int(math.ceil(max(chunk_size, MIN_ROWS_PER_DEVICE * nd) / nd) * nd)
     mesh = Mesh(np.array(devices), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    # shard_map, not a plain sharded jit: each device runs its own vmap over its shard, so the
-    # batched while-loop of per-element substeps reduces its predicate locally. Under a
-    # sharded jit that reduction became a cross-device collective inside the time loop, which
-    # deadlocked on CPU host devices.
-    spec = PartitionSpec("batch")
-    fn = jax.jit(jax.shard_map(jax.vmap(element), mesh=mesh, in_specs=(spec, spec, spec),
-                               out_specs=spec, check_vma=False))
-    return ChunkProgram(fn=fn, chunk_size=chunk_size, n_devices=nd, sharding=sharding)
+    # shard_map, not a plain sharded jit: each device runs its own vmap over its shard, so
+    # nothing in the time loop can become a cross-device collective (under a sharded jit a
+    # batched loop predicate did, and deadlocked on CPU host devices).
+    spec, rep = PartitionSpec("batch"), PartitionSpec()
+    fn = jax.jit(jax.shard_map(jax.vmap(element, in_axes=(0, 0, None, None)), mesh=mesh,
+                               in_specs=(spec, spec, rep, rep), out_specs=spec, check_vma=False))
+    replicated = NamedSharding(mesh, rep)
+    rate_fn = jax.jit(jax.vmap(rate, in_axes=(0, 0, None)))
+    return ChunkProgram(fn=fn, chunk_size=chunk_size, n_devices=nd, sharding=sharding,
+                        replicated=replicated, consts=jax.device_put(consts, replicated),
+                        rate_fn=rate_fn, rate_device=devices[0],
+                        rate_consts=jax.device_put(consts, devices[0]))
 
 
-def _call(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps: np.ndarray, dtype):
-    """Run the program on one padded batch; returns numpy arrays."""
+def _call(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps: int, dtype):
+    """Run the program on one padded batch at ``substeps`` RK4 steps per dt; numpy out."""
     import jax
     import jax.numpy as jnp
-    args = (jnp.asarray(vals, dtype), jnp.asarray(c, jnp.int32), jnp.asarray(substeps, jnp.int32))
-    args = jax.device_put(args, prog.sharding)
-    out = prog.fn(*args)
+    args = jax.device_put((jnp.asarray(vals, dtype), jnp.asarray(c, jnp.int32)), prog.sharding)
+    sub = jax.device_put(jnp.asarray(int(substeps), jnp.int32), prog.replicated)
+    out = prog.fn(*args, sub, prog.consts)
     return {k: np.array(v) for k, v in out.items()}  # writable copies (rule v2 edits them)
+
+
+def _rates(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, dtype) -> np.ndarray:
+    """rho of every row of one padded batch (see _shard_program), float64 numpy."""
+    import jax
+    import jax.numpy as jnp
+    args = jax.device_put((jnp.asarray(vals, dtype), jnp.asarray(c, jnp.int32)), prog.rate_device)
+    return np.asarray(prog.rate_fn(*args, prog.rate_consts), np.float64)
 
 
 def _pad(a: np.ndarray, size: int):
@@ -149,41 +228,50 @@ def compute_chunk(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps:
     """Main run + rule-v2 confirmation of flagged rows for one chunk of ``len(c)`` valid rows.
 
     vals: (rows, n_axes) swept values; c: (rows,) IC indices. Padded rows (the last chunk)
-    are computed but never returned."""
+    are computed but never returned. Flagged rows are grouped by their confirmation step
+    (labels.confirmation_substeps gives powers-of-two refinements, so there are few groups);
+    each group is one padded call at h1 and one at h1/2 of the same compiled program."""
     rows = c.shape[0]
     C = prog.chunk_size
-    sub0 = np.full((C,), substeps, np.int32)
-    out = _call(prog, _pad(vals, C), _pad(c, C), sub0, dtype)
+    out = _call(prog, _pad(vals, C), _pad(c, C), substeps, dtype)
+    out["rho"] = _rates(prog, _pad(vals, C), _pad(c, C), dtype)
     out = {k: v[:rows] for k, v in out.items()}
     out["confirmed"] = np.zeros(rows, np.uint8)
     out["substeps"] = np.full(rows, substeps, np.int32)
+    # What the main run said, kept apart from the rule-v2 verdict of confirmed rows.
+    out["raw_status"] = out["status"].copy()
     h = dt / substeps
+    out["h_rho"] = h * out["rho"]
     flag = needs_confirmation(out["status"], h, out["rho"])
     # Rule v2 applies to blow-ups and to under-resolved steps; bad-input rows keep their code.
     flag &= out["status"] < Status.SINGULAR_INERTIA
     idx = np.nonzero(flag)[0]
     if idx.size:
-        s1 = np.empty(idx.size, np.int32)
-        for k, i in enumerate(idx):
-            s1[k] = confirmation_substeps(dt, substeps, float(out["rho"][i]))[0]
+        s1 = np.array([confirmation_substeps(dt, substeps, float(out["rho"][i]))[0] for i in idx],
+                      np.int64)
         runnable = s1 * 2 <= MAX_CONFIRM_SUBSTEPS
         too_fine = idx[~runnable]
         out["status"][too_fine] = np.where(out["status"][too_fine] == Status.DIVERGED,
                                            Status.UNDECIDED, Status.UNDER_RESOLVED)
         idx, s1 = idx[runnable], s1[runnable]
-        for start in range(0, idx.size, C):
-            sel, ss = idx[start:start + C], s1[start:start + C]
-            r1 = _call(prog, _pad(vals[sel], C), _pad(c[sel], C), _pad(ss, C), dtype)
-            r2 = _call(prog, _pad(vals[sel], C), _pad(c[sel], C), _pad(2 * ss, C), dtype)
-            k = sel.size
-            final = rule_v2(out["status"][sel], out["peak_s_c"][sel], r1["status"][:k],
-                            r1["peak_s_c"][:k], r2["status"][:k])
-            # Keep the most accurate (h1/2) metrics of confirmed rows, with the rule-v2 status.
-            for key in r2:
-                out[key][sel] = r2[key][:k]
-            out["status"][sel] = final
-            out["confirmed"][sel] = 1
-            out["substeps"][sel] = 2 * ss
+        for sub1 in np.unique(s1):
+            grp = idx[s1 == sub1]
+            for start in range(0, grp.size, C):
+                sel = grp[start:start + C]
+                r1 = _call(prog, _pad(vals[sel], C), _pad(c[sel], C), int(sub1), dtype)
+                r2 = _call(prog, _pad(vals[sel], C), _pad(c[sel], C), int(2 * sub1), dtype)
+                k = sel.size
+                final = rule_v2(out["status"][sel], out["peak_s_c"][sel], r1["status"][:k],
+                                r1["peak_s_c"][:k], r2["status"][:k])
+                # Confirmed rows store the most accurate (h1/2) run's metrics, all from that
+                # one run (h_rho, t_fail, fail_var included, consistent with ``substeps``),
+                # with the rule-v2 status; ``raw_status`` keeps the main run's verdict.
+                for key in r2:
+                    out[key][sel] = r2[key][:k]
+                out["h_rho"][sel] = (dt / (2 * sub1)) * out["rho"][sel]
+                out["status"][sel] = final
+                out["confirmed"][sel] = 1
+                out["substeps"][sel] = 2 * sub1
     return out
 
 
@@ -336,18 +424,28 @@ def per_gain_theorem3(cfg, built, pattern):
             [c.to_dict() for c in consts])
 
 
-def run_sweep(cfg, out_dir: Path, *, argv=(), chunk_size=None, overwrite=False,
-              allow_large=False, max_points=2_000_000, plot=True, devices=None,
-              stream=None) -> int:
+def run_sweep(cfg, out_dir: Path, **kw) -> int:
     """Run (or resume) a sweep into ``out_dir``; returns the exit code (0 done, 130/143
-    interrupted). Raises ConfigError (exit 2) / StoreError (exit 2/3/75) for the CLI."""
+    interrupted). Raises ConfigError (exit 2) / StoreError (exit 2/3/75) for the CLI.
+
+    SIGINT/SIGTERM are caught from the start (build and first compile included): a signal
+    before the first chunk stops before any chunk is computed, one later after the chunk in
+    flight; a second signal stops at once."""
+    from .store import GracefulInterrupt
+    with GracefulInterrupt() as stop:
+        return _run_sweep(cfg, out_dir, stop=stop, **kw)
+
+
+def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=False,
+               allow_large=False, max_points=2_000_000, plot=True, devices=None,
+               stream=None) -> int:
     import jax
     import jax.numpy as jnp
 
     from ..build import build
     from ..coupling import topology_pattern
     from . import spec as S
-    from .store import GracefulInterrupt, SweepStore
+    from .store import SweepStore
 
     stream = stream or sys.stderr
     out_dir = Path(out_dir)
@@ -398,22 +496,21 @@ def run_sweep(cfg, out_dir: Path, *, argv=(), chunk_size=None, overwrite=False,
               file=stream, flush=True)
         progress = Progress(N, store.completed_count(), stream)
         computed = 0
-        with GracefulInterrupt() as stop:
-            for g0, g1 in pending:
-                if stop.requested:
-                    break
-                g = np.arange(g0, g1, dtype=np.int64)
-                a, c = g // N_ic, g % N_ic
-                vals = S.gain_values(cfg, a)
-                V = (np.stack([vals[p] for p in paths], axis=-1) if paths
-                     else np.zeros((g.size, 0)))
-                out = compute_chunk(prog, V, c.astype(np.int32), substeps, built.dt, built.dtype)
-                arrays = {k: out[k].astype(dt) for k, dt in RESULT_FIELDS.items()}
-                store.write_chunk(g0, arrays)
-                computed += 1
-                progress.update(g1 - g0, arrays["status"])
+        for g0, g1 in pending:
             if stop.requested:
-                code = stop.exit_code
+                break
+            g = np.arange(g0, g1, dtype=np.int64)
+            a, c = g // N_ic, g % N_ic
+            vals = S.gain_values(cfg, a)
+            V = (np.stack([vals[p] for p in paths], axis=-1) if paths
+                 else np.zeros((g.size, 0)))
+            out = compute_chunk(prog, V, c.astype(np.int32), substeps, built.dt, built.dtype)
+            arrays = {k: out[k].astype(dt) for k, dt in RESULT_FIELDS.items()}
+            store.write_chunk(g0, arrays)
+            computed += 1
+            progress.update(g1 - g0, arrays["status"])
+        if stop.requested:
+            code = stop.exit_code
         log.info("chunks_computed=%d", computed)
         if code:
             print(f"jaxsync sweep: interrupted after the chunk in flight; {store.completed_count()}"

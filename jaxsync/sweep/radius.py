@@ -289,50 +289,35 @@ def make_radius_program(built, pattern, paths, ic_spec, root_key, rho_fric: floa
     (direction d, unit radius) times the radius. Returns an engine ``ChunkProgram`` whose
     outputs include status, peak_s_c, rho, s_c0, ..., radius (so ``engine.compute_chunk``,
     and its rule-v2 confirmation, apply unchanged)."""
-    import jax
-    import jax.numpy as jnp
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    from ..simulate import closed_loop_rate, simulate
     from . import spec as S
-    from .engine import ChunkProgram, element_gains
+    from .engine import (_shard_program, element_consts, element_gains, rate_element,
+                         run_element)
 
-    problem, base, thr = built.problem, built.gains, built.thresholds
     dtype = built.dtype
     n_steps, controller, dt = built.n_steps, built.controller, built.dt
     p, n = built.p, built.n
     unit = dataclasses.replace(ic_spec, radii=(1.0,))
     n_axes = len(paths)
+    consts = element_consts(built, pattern, root_key, rho_fric)
 
-    def element(vals_r, d, substeps):
+    def setup(vals_r, d, k):
         vals, radius = vals_r[:n_axes], vals_r[n_axes]
-        gains = element_gains(base, pattern, dict(zip(paths, vals)))
-        xi1, _ = S.sample_ic(unit, root_key, d, p, n, dtype)  # c = d: radius index 0
+        gains = element_gains(k["base"], k["pattern"], dict(zip(paths, vals)))
+        xi1, _ = S.sample_ic(unit, k["key"], d, p, n, dtype)  # c = d: radius index 0
         # realistic family: only the (e, e_dot) blocks are used by state_from_xi, and with
         # q_dot_d0 = 0 (sample_ic's default) z = e_dot scales with them: scaling xi is exact.
-        xi = xi1 * radius
-        y0 = S.state_from_xi(problem.trajectory, xi, ic_spec.family)
-        rho = jnp.maximum(closed_loop_rate(problem, gains, y0, jnp.zeros((), dtype), controller),
-                          jnp.asarray(rho_fric, dtype))
-        m, _ = simulate(problem, gains, y0, dt, thr, controller=controller, n_steps=n_steps,
-                        substeps=substeps)
-        h = dt / substeps.astype(dtype)
-        return dict(status=m["status"], peak_s_c=m["peak_s_c"], final_s_c=m["final_s_c"],
-                    s_c0=m["s_c0"], window_max=m["window_max"], decay_rate=m["decay_rate"],
-                    t_fail=m["t_fail"], h_rho=h * rho, rho=rho, radius=radius)
+        return gains, xi1 * radius, radius
 
-    devices = list(devices) if devices is not None else jax.local_devices()
-    nd = len(devices)
-    chunk_size = int(math.ceil(max(1, chunk_size) / nd) * nd)
-    mesh = Mesh(np.array(devices), ("batch",))
-    sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    if nd == 1:
-        fn = jax.jit(jax.vmap(element))
-    else:  # per-device vmap (see engine.make_chunk_program for why not a sharded jit)
-        spec = PartitionSpec("batch")
-        fn = jax.jit(jax.shard_map(jax.vmap(element), mesh=mesh, in_specs=(spec, spec, spec),
-                                   out_specs=spec, check_vma=False))
-    return ChunkProgram(fn=fn, chunk_size=chunk_size, n_devices=nd, sharding=sharding)
+    def element(vals_r, d, substeps, k):
+        gains, xi, radius = setup(vals_r, d, k)
+        return run_element(k, gains, xi, radius, substeps, family=ic_spec.family, dt=dt,
+                           n_steps=n_steps, controller=controller)
+
+    def rate(vals_r, d, k):
+        gains, xi, _ = setup(vals_r, d, k)
+        return rate_element(k, gains, xi, family=ic_spec.family, controller=controller)
+
+    return _shard_program(element, rate, consts, max(1, chunk_size), devices)
 
 
 @dataclass

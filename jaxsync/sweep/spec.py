@@ -98,8 +98,8 @@ THM3_VARIANTS = ("printed", "corrected", "sign_safe")
 MAX_AXIS_POINTS = 1_000_000
 #: Most initial conditions (len(radii) * count); c must fit fold_in's 32-bit data.
 MAX_IC = 2**31 - 1
-#: Per-run result fields (the ``jaxsync.sweep`` layout lists 14 per run; ~15 float64 each).
-RESULT_FIELDS = 15
+#: Per-run result fields (engine.RESULT_FIELDS; counted as float64 each for the estimate).
+RESULT_FIELDS = 17
 #: Bytes of working memory per trajectory and state number in a chunk: the RK4 stages, the
 #: state, the metric accumulators (about 12 copies of the 4 p n state, float64).
 _WORK_COPIES = 12
@@ -108,8 +108,11 @@ _WORK_COPIES = 12
 #: float64, vmap over 256 runs, jit) on the 2-core development CPU; a GPU is 1-2 orders faster,
 #: a bigger team slower. The estimate is for the refusal message only (order of magnitude).
 THROUGHPUT_STEPS_PER_S = 5.0e5
-#: Bumped when the canonical content of the fingerprint changes meaning.
-FINGERPRINT_VERSION = 1
+#: Bumped when the canonical content of the fingerprint changes meaning, or when the same
+#: config would compute different numbers: 2 = unrolled kernel with the vectorised sincos
+#: (results differ from 1 at round-off level) and the fail_var / raw_status result fields. A
+#: sweep folder of another version is refused like a changed config, never mixed.
+FINGERPRINT_VERSION = 2
 
 _SCALE_META = dict(kind="float", check="positive",
                    doc="joint factor on K_d, mu1 and mu2 (semi-global scaling)")
