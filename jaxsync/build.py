@@ -116,7 +116,8 @@ def build_robot_team(cfg: RunConfig, dtype=jnp.float64):
     n = int(plant_robots[0].n)
     fr_spec = rc.friction if rc.friction is not None else _default_friction(rc.family)
     plant_fr = _friction(fr_spec, p, n, dtype, "robots.friction")
-    plant = Team(robot=_stack(plant_robots), friction=plant_fr)
+    plant = Team(robot=_stack(plant_robots), friction=plant_fr,
+                 frictionless=_is_frictionless(plant_fr))
     mc = cfg.model
     exact = mc.mass_scale == 1.0 and mc.friction_scale == 1.0 and mc.params is None
     if exact:
@@ -133,7 +134,13 @@ def build_robot_team(cfg: RunConfig, dtype=jnp.float64):
     s = mc.friction_scale
     model_fr = Friction(B_v=plant_fr.B_v * s, B_f1=plant_fr.B_f1 * s, w1=plant_fr.w1,
                         B_f2=plant_fr.B_f2 * s, w2=plant_fr.w2)
-    return plant, Team(robot=_stack(model_robots), friction=model_fr), False, n
+    return plant, Team(robot=_stack(model_robots), friction=model_fr,
+                       frictionless=_is_frictionless(model_fr)), False, n
+
+
+def _is_frictionless(fr: Friction) -> bool:
+    """Every coefficient of f(v) (3) exactly zero: f = 0 for every v."""
+    return all(not np.any(np.asarray(a)) for a in (fr.B_v, fr.B_f1, fr.B_f2))
 
 
 def _vec(value, n, key, dtype, default=None):

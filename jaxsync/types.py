@@ -91,6 +91,10 @@ class Team:
 
     robot: Any
     friction: Friction
+    #: static: the builder's promise that every friction coefficient is exactly zero (friction
+    #: off), so compiled kernels can leave f(v) out instead of evaluating tanh of zero terms.
+    #: Set from the data by jaxsync.build; never set it by hand on a team with friction.
+    frictionless: bool = static_field(default=False)
 
 
 @pytree_dataclass

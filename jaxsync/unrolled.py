@@ -68,12 +68,23 @@ class Terms(NamedTuple):
 
 
 def team_terms_lists(team, q):
-    """Terms of every robot at q (p x n lists), each robot's model evaluated on its own q_i."""
+    """Terms of every robot at q (p x n lists), each robot's model evaluated on its own q_i.
+    A model may provide ``terms_lists(q_list) -> (M, Gamma, g)`` in list form, with Python
+    0.0 for structural zeros of Gamma (skipped in the contractions); otherwise its array
+    ``terms`` are split."""
     out = []
     for i, qi in enumerate(q):
-        t = _robot(team.robot, i).terms(jnp.stack(qi))
-        out.append(Terms(split(t.M), split(t.Gamma), split(t.g)))
+        robot = _robot(team.robot, i)
+        if hasattr(robot, "terms_lists"):
+            out.append(Terms(*robot.terms_lists(qi)))
+        else:
+            t = robot.terms(jnp.stack(qi))
+            out.append(Terms(split(t.M), split(t.Gamma), split(t.g)))
     return out
+
+
+def _is_zero(a) -> bool:
+    return isinstance(a, float) and a == 0.0
 
 
 @pytree_dataclass
@@ -96,6 +107,8 @@ class UContext:
     trajectory: Any
     dist: Any       # (d0, amp, omega, phase) p x n lists
     exact_model: bool = static_field(default=False)
+    plant_frictionless: bool = static_field(default=False)
+    model_frictionless: bool = static_field(default=False)
 
 
 def make_ucontext(problem, gains, M_c_inv) -> UContext:
@@ -116,7 +129,9 @@ def make_ucontext(problem, gains, M_c_inv) -> UContext:
                     plant=problem.plant, model=problem.model, plant_fr=fr_lists(problem.plant),
                     model_fr=fr_lists(problem.model), trajectory=problem.trajectory,
                     dist=(split(d.d0), split(d.amp), split(d.omega), split(d.phase)),
-                    exact_model=problem.exact_model)
+                    exact_model=problem.exact_model,
+                    plant_frictionless=problem.plant.frictionless,
+                    model_frictionless=problem.model.frictionless)
 
 
 # ----------------------------------------------------------------- the pieces, per component
@@ -130,8 +145,19 @@ def cdiff(c: UContext, x):
 def _coriolis(T: Terms, x, y):
     """C(q, x) y [k] = sum_j sum_l Gamma[k][j][l] x_l y_j   (one robot, lists of n)."""
     n = len(x)
-    return [sum(sum(T.Gamma[k][j][l] * x[l] for l in range(n)) * y[j] for j in range(n))
-            for k in range(n)]
+    out = []
+    for k in range(n):
+        acc = None
+        for j in range(n):
+            terms = [T.Gamma[k][j][l] * x[l] for l in range(n) if not _is_zero(T.Gamma[k][j][l])]
+            if not terms:
+                continue
+            row = terms[0]
+            for t_ in terms[1:]:
+                row = row + t_
+            acc = row * y[j] if acc is None else acc + row * y[j]
+        out.append(acc if acc is not None else 0.0 * x[0])
+    return out
 
 
 def _solve(M, b):
@@ -181,7 +207,10 @@ def _inertia_ok(M):
     return finite & (tr > 0) & (det > SINGULAR_RTOL * tr**n)
 
 
-def _friction(fr, v):
+def _friction(fr, v, frictionless: bool):
+    """f(v) (3) per joint, or None when the team is statically frictionless."""
+    if frictionless:
+        return None
     return [fr["B_v"][k] * v[k] + fr["B_f1"][k] * jnp.tanh(fr["w1"][k] * v[k])
             + fr["B_f2"][k] * jnp.tanh(fr["w2"][k] * v[k]) for k in range(len(v))]
 
@@ -219,15 +248,17 @@ def ufield(t, Y, c: UContext):
         Cq = _coriolis(T, v_hat[i], q_dot_r[i])
         tau = [sum(T.M[k][j] * qdd_r[j] for j in range(n)) + Cq[k] + T.g[k]
                - c.K_d[i] * s_dot[i][k] - c.K_p[i] * s[i][k] for k in range(n)]
-        fm = _friction(c.model_fr[i], v_hat[i])
-        tf = [tau[k] + c.fc * fm[k] for k in range(n)]
+        fm = _friction(c.model_fr[i], v_hat[i], c.model_frictionless)
+        tf = tau if fm is None else [tau[k] + c.fc * fm[k] for k in range(n)]
         tau_f.append(tf)
         dq_hat.append([v_hat[i][k] + c.mu1 * q_tilde[i][k] for k in range(n)])
         P = plant_T[i]
         Cp = _coriolis(P, q_dot[i], q_dot[i])
-        fp = _friction(c.plant_fr[i], q_dot[i])
+        fp = _friction(c.plant_fr[i], q_dot[i], c.plant_frictionless)
         rhs_p = [tf[k] + (d0[i][k] + amp[i][k] * jnp.sin(om[i][k] * t + ph[i][k]))
-                 - Cp[k] - P.g[k] - fp[k] for k in range(n)]
+                 - Cp[k] - P.g[k] for k in range(n)]
+        if fp is not None:
+            rhs_p = [rhs_p[k] - fp[k] for k in range(n)]
         q_ddot.append(_solve(P.M, rhs_p))
     M_ok = _inertia_ok(plant_T[0].M)
     for i in range(1, p):

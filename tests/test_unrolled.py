@@ -110,3 +110,39 @@ def test_split_stack_roundtrip_and_inertia_check():
 
 
 import jax.flatten_util  # noqa: E402
+
+
+def test_static_frictionless_and_structural_zeros_change_nothing():
+    """Team.frictionless (set by the builder when every coefficient is 0) and the Pelican's
+    list-form terms with structural zeros give the same derivative as the general path."""
+    import dataclasses
+    from jaxsync.build import build
+    from jaxsync.config import load_run_config
+    from pathlib import Path
+    cfg = load_run_config(Path(__file__).resolve().parents[1] / "configs" / "pelican_pair.yaml")
+    b = build(cfg)
+    assert b.problem.plant.frictionless is False              # the shipped config has friction
+    b0 = build(dataclasses.replace(cfg, robots=dataclasses.replace(cfg.robots, friction={})))
+    assert b0.problem.plant.frictionless is True and b0.problem.model.frictionless is True
+    prob = b0.problem
+    general = dataclasses.replace(prob, plant=dataclasses.replace(prob.plant, frictionless=False),
+                                  model=dataclasses.replace(prob.model, frictionless=False))
+    _, g, y = _case(p=2)
+    ctx = make_context(prob, g)
+    t = jnp.asarray(0.4)
+    Y = state_to_lists(y)
+    d_fast, _ = jax.jit(ufield)(t, Y, make_ucontext(prob, g, ctx.M_c_inv))
+    d_gen, _ = jax.jit(ufield)(t, Y, make_ucontext(general, g, ctx.M_c_inv))
+    for a, bb in zip(jax.tree_util.tree_leaves(d_fast), jax.tree_util.tree_leaves(d_gen)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(bb))
+    # the Pelican's terms_lists equals its array terms exactly
+    from jaxsync.robots import Pelican
+    rob = Pelican.default()
+    q = jnp.asarray([0.3, -1.2])
+    M, G, gg = rob.terms_lists([q[0], q[1]])
+    T = rob.terms(q)
+    zero = lambda v: jnp.asarray(0.0) if isinstance(v, float) else v
+    np.testing.assert_array_equal(np.asarray(jnp.stack([jnp.stack(r) for r in M])), np.asarray(T.M))
+    np.testing.assert_array_equal(np.asarray(jnp.stack([jnp.stack([jnp.stack([zero(v) for v in r]) for r in m]) for m in G])),
+                                  np.asarray(T.Gamma))
+    np.testing.assert_array_equal(np.asarray(jnp.stack(gg)), np.asarray(T.g))

@@ -81,6 +81,21 @@ class Pelican(RobotModel):
         g = jnp.stack([th4 * s1 + th5 * s12, th5 * s12])
         return RobotTerms(M=M, Gamma=Gamma, g=g)
 
+    def terms_lists(self, q):
+        """``terms`` in the list form of jaxsync.unrolled (q: list of n 0-d arrays), with the
+        structural zeros of Gamma as Python 0.0 so the unrolled contractions skip them."""
+        th1, th2, th3, th4, th5 = self.theta()
+        s2, c2 = sincos(q[1])
+        s1, c1 = sincos(q[0])
+        s12 = s1 * c2 + c1 * s2
+        m11 = th1 + 2.0 * th2 * c2
+        m12 = th3 + th2 * c2
+        h = th2 * s2
+        M = [[m11, m12], [m12, th3]]
+        Gamma = [[[0.0, -h], [-h, -h]], [[h, 0.0], [0.0, 0.0]]]
+        g = [th4 * s1 + th5 * s12, th5 * s12]
+        return M, Gamma, g
+
     def scaled(self, factor):
         return dataclasses.replace(self, m1=self.m1 * factor, m2=self.m2 * factor,
                                    I1=self.I1 * factor, I2=self.I2 * factor)
