@@ -515,8 +515,11 @@ def test_a9_huge_sweep_refused_fast_without_allocation(tmp_path):
     assert peak < 20 * 2**20, peak
     assert S.n_total(cfg) == 10**9
     assert re.search(r"^sweep has 1000000000 points \(gains\.mu1 1000 x gains\.mu2 1000 x "
-                     r"gains\.K_d 1000 x 1 ICs .*est\. 120 GB of results vs 40 GB free on .*est\. "
-                     r"46 days .*pass --allow-large", msg), msg
+                     r"gains\.K_d 1000 x 1 ICs .*est\. "
+                     + re.escape(f"{1e9 * S.RESULT_FIELDS * 8 / 1e9:.3g}")
+                     + r" GB of results vs 40 GB free on .*est\. "
+                     + re.escape(f"{1e9 * 2000 / S.THROUGHPUT_STEPS_PER_S / 86400:.2g}")
+                     + r" days .*pass --allow-large", msg), msg
     # the estimate itself: Python ints, consistent numbers
     est = S.estimate(cfg, substeps=3)
     assert est["n_total"] == 10**9 and isinstance(est["n_total"], int)

@@ -104,10 +104,11 @@ RESULT_FIELDS = 17
 #: state, the metric accumulators (about 12 copies of the 4 p n state, float64).
 _WORK_COPIES = 12
 #: Assumed throughput for the run-time estimate: trajectory-RK4-steps per second (one RK4
-#: step of one (gain set, IC) trajectory). Measured ~4.5e5 /s for a Pelican pair (p = 2, n = 2,
-#: float64, vmap over 256 runs, jit) on the 2-core development CPU; a GPU is 1-2 orders faster,
-#: a bigger team slower. The estimate is for the refusal message only (order of magnitude).
-THROUGHPUT_STEPS_PER_S = 5.0e5
+#: step of one (gain set, IC) trajectory). Measured 4.5e6 /s for a frictionless Pelican pair
+#: (p = 2, n = 2, float64, batch 10 000, 2 host devices) on the 2-core development CPU
+#: (benchmarks/sweep_throughput.py); friction, smaller batches and bigger teams are slower, so
+#: the estimate assumes 2e6. It is for the refusal message only (order of magnitude).
+THROUGHPUT_STEPS_PER_S = 2.0e6
 #: Bumped when the canonical content of the fingerprint changes meaning, or when the same
 #: config would compute different numbers: 2 = unrolled kernel with the vectorised sincos
 #: (results differ from 1 at round-off level) and the fail_var / raw_status result fields. A
