@@ -277,7 +277,7 @@ def worker_jaxsync(a):
                                   prog.sharding)
             sub = jax.device_put(jnp.asarray(1, jnp.int32), prog.replicated)
             t0 = time.perf_counter()
-            prog.fn.lower(*args, sub).compile()
+            prog.fn.lower(*args, sub, prog.consts).compile()
             # the per-row rate program (rho, compute_chunk's second call): compiled by a
             # first call, counted with the compile time
             _rates(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), built.dtype)

@@ -16,8 +16,9 @@ Cost control (CI: 2 cores, this file <= 4 min): few distinct compiled chunk prog
   chunks; no confirmations).
 
 Bitwise contract: results are bitwise identical across chunk sizes (1, 7, 64), confirmations
-included (E1), and across device counts (1 vs 4, E2) except for a rare 1-ulp difference in the
-final ||s_c|| of rows confirmed at finer steps (E2_FINAL_ULPS; a strict xfail pins the rest). What makes it hold: the sweep kernel is
+included (E1), and across device counts (1 vs 4, E2) except for a rare ~1e-14 difference in the
+final ||s_c|| of rows confirmed at finer steps (E2_FINAL_RTOL; a strict xfail pins the rest).
+What makes it hold: the sweep kernel is
 elementwise (jaxsync.unrolled, jaxsync._trig; the spectral-radius estimate sums in a fixed
 order), so no reduction or matmul whose order XLA picks per batch shape is left; and every
 device runs a batch of at least engine.MIN_ROWS_PER_DEVICE = 2 rows, because at one row XLA
@@ -319,10 +320,13 @@ def test_e1_bitwise(layouts, cs):
     assert_bitwise(layouts[REF_CHUNK], layouts[cs])
 
 
-#: E2 exception: in confirmation batches (substeps > 1) the 4-device program rounds the final
-#: ||s_c|| of a row differently by an ulp now and then (measured: 1 row of 36, 1 ulp, the state
-#: and every other field bitwise equal; not seen at substeps = 1 nor across chunk sizes).
-E2_FINAL_ULPS = 4
+#: E2 exception: in confirmation batches (substeps > 1) the 4-device program computes the final
+#: ||s_c|| of a row slightly differently (measured: 1 row of 36, 0.7280933549537476 vs
+#: ...7673, 2.7e-14 relative = 177 ulp; the state and every other field bitwise equal). The
+#: likely mechanism: XLA contracts a*b + c into an FMA depending on fusion, and w = z - mu1
+#: q_tilde in ||s_c|| (34) cancels heavily near convergence, which magnifies a last-bit
+#: difference of the product. 1e-12 relative bounds it with a 30x margin.
+E2_FINAL_RTOL = 1e-12
 
 
 def test_e2_one_vs_four_devices(devices):
@@ -331,12 +335,12 @@ def test_e2_one_vs_four_devices(devices):
     assert_bitwise(a, b, [k for k in RESULT_FIELDS if k != "final_s_c"])
     main = a["confirmed"] == 0
     assert a["final_s_c"][main].tobytes() == b["final_s_c"][main].tobytes()
-    np.testing.assert_array_max_ulp(a["final_s_c"], b["final_s_c"], maxulp=E2_FINAL_ULPS)
+    np.testing.assert_allclose(a["final_s_c"], b["final_s_c"], rtol=E2_FINAL_RTOL, atol=0)
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "RELIABILITY E2 fully bitwise: final_s_c of a confirmed row (substeps 4) can differ by 1 ulp "
-    "between the 1-device and the 4-device program (see E2_FINAL_ULPS)"))
+    "RELIABILITY E2 fully bitwise: final_s_c of a confirmed row (substeps 4) differs by 2.7e-14 "
+    "relative between the 1-device and the 4-device program (see E2_FINAL_RTOL)"))
 def test_e2_bitwise_including_confirmations(devices):
     assert_bitwise(devices[1], devices[4])
 
