@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..labels import METRIC_RTOL, confirmation_substeps, needs_confirmation, rule_v2
+from ..labels import confirmation_substeps, needs_confirmation, rule_v2
 from ..metrics import Status
 
 log = logging.getLogger("jaxsync.sweep")
@@ -378,7 +378,6 @@ def _friction_rate(built) -> float:
     from ..build import stiffness_estimate  # noqa: F401  (documented there)
     from ..control import team_terms
     from ..robots.friction import friction_lipschitz
-    import jax.numpy as jnp
     L_f = np.asarray(friction_lipschitz(built.problem.plant.friction))
     if not np.any(L_f > 0):
         return 0.0
