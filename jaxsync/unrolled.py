@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from ._linalg import SINGULAR_RTOL
+from .integrate import rk4_step
 from .types import State, pytree_dataclass, static_field
 
 __all__ = ["split", "stack", "UContext", "make_ucontext", "ufield", "state_to_lists",
@@ -266,20 +267,10 @@ def ufield(t, Y, c: UContext):
     return (q_dot, q_ddot, dq_hat, x), dict(tau=tau_f, x=x, M_ok=M_ok)
 
 
-def _axpy(a, X, Y):
-    return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, X, Y)
-
-
 def urk4_step(t, Y, h, c: UContext):
-    """One classical RK4 step (integrate.rk4_step, same arithmetic) in component form;
-    returns (Y_next, aux at t)."""
-    k1, aux = ufield(t, Y, c)
-    k2, _ = ufield(t + 0.5 * h, _axpy(0.5 * h, k1, Y), c)
-    k3, _ = ufield(t + 0.5 * h, _axpy(0.5 * h, k2, Y), c)
-    k4, _ = ufield(t + h, _axpy(h, k3, Y), c)
-    Y_next = jax.tree_util.tree_map(
-        lambda yi, a, b, cc, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * cc + d), Y, k1, k2, k3, k4)
-    return Y_next, aux
+    """One classical RK4 step of the component-form field (integrate.rk4_step on the list
+    pytree, the same arithmetic as for the array form); returns (Y_next, aux at t)."""
+    return rk4_step(ufield, t, Y, h, c)
 
 
 def flat_field(t, v, c: UContext, p: int, n: int):
