@@ -30,21 +30,10 @@ def spd_solve(M, b):
 
 
 def _cholesky_solve(M, b):
-    """Unrolled Cholesky M = L L^T and two triangular solves (n static and small)."""
-    n = M.shape[-1]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        d = M[j, j] - sum(L[j][k] * L[j][k] for k in range(j))
-        L[j][j] = jnp.sqrt(d)
-        for i in range(j + 1, n):
-            L[i][j] = (M[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    y = [None] * n
-    for i in range(n):
-        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
-    return jnp.stack(x)
+    """Unrolled Cholesky M = L L^T and two triangular solves (n static and small): the
+    component-form solve of jaxsync.unrolled on the entries of M and b."""
+    from .unrolled import _solve, split
+    return jnp.stack(_solve(split(M), split(b)))
 
 
 def inv_diag_dominant(A):

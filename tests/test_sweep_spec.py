@@ -545,3 +545,8 @@ def test_a9_disk_space_and_default_free_bytes(tmp_path):
                        r"gains\.mu2\) x 6 ICs"):
         S.check_size(z, max_points=10)
     assert math.isfinite(S.estimate(cfg, 1)["est_seconds"])
+
+
+def test_result_field_count_matches_engine():
+    from jaxsync.sweep.engine import RESULT_FIELDS
+    assert S.RESULT_FIELDS == len(RESULT_FIELDS)

@@ -423,6 +423,26 @@ def per_gain_theorem3(cfg, built, pattern):
             [c.to_dict() for c in consts])
 
 
+def sweep_inputs(cfg, built):
+    """What a sweep (or a radius study) derives from its config before the chunk program:
+    (swept paths, coupling pattern (p, p, n), IC root key, friction time scale rho_fric,
+    RK4 substeps per dt: the config's, or the sweep-wide choice for ``substeps: auto``)."""
+    import jax.numpy as jnp
+
+    from ..coupling import topology_pattern
+    from . import spec as S
+    paths = tuple(a.path for a in cfg.axes)
+    cc = cfg.base.coupling
+    A = topology_pattern(cc.topology, built.p, cc.master, cc.matrix)
+    A = A[..., None] if A.ndim == 2 else A
+    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
+    root_key = S.ic_root_key(cfg.initial)
+    rho_fric = _friction_rate(built)
+    substeps = (_choose_substeps(cfg, built, pattern, paths, root_key, cfg.initial, rho_fric)
+                if built.substeps_auto else built.substeps)
+    return paths, pattern, root_key, rho_fric, substeps
+
+
 def run_sweep(cfg, out_dir: Path, **kw) -> int:
     """Run (or resume) a sweep into ``out_dir``; returns the exit code (0 done, 130/143
     interrupted). Raises ConfigError (exit 2) / StoreError (exit 2/3/75) for the CLI.
@@ -439,10 +459,8 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
                allow_large=False, max_points=2_000_000, plot=True, devices=None,
                stream=None) -> int:
     import jax
-    import jax.numpy as jnp
 
     from ..build import build
-    from ..coupling import topology_pattern
     from . import spec as S
     from .store import SweepStore
 
@@ -451,16 +469,8 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
     built = build(cfg.base)
     S.check_size(cfg, allow_large=allow_large, max_points=max_points, substeps=built.substeps,
                  out_dir=out_dir)
-    paths = tuple(a.path for a in cfg.axes)
-    cc = cfg.base.coupling
-    A = topology_pattern(cc.topology, built.p, cc.master, cc.matrix)
-    A = A[..., None] if A.ndim == 2 else A
-    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
+    paths, pattern, root_key, rho_fric, substeps = sweep_inputs(cfg, built)
     ic_spec = cfg.initial
-    root_key = S.ic_root_key(ic_spec)
-    rho_fric = _friction_rate(built)
-    substeps = (_choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric)
-                if built.substeps_auto else built.substeps)
     sweep_id = S.sweep_fingerprint(cfg)
     N = S.n_total(cfg)
     N_ic = S.n_ic(cfg)

@@ -408,15 +408,12 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
       confirmations of blow-ups at finer steps.
     """
     import jax
-    import jax.numpy as jnp
     import xarray as xr
 
     from ..build import build
-    from ..coupling import topology_pattern
     from ..metrics import Status
     from . import spec as S
-    from .engine import (_choose_substeps, _friction_rate, compute_chunk, per_gain_theorem3,
-                         provenance)
+    from .engine import compute_chunk, per_gain_theorem3, provenance, sweep_inputs
 
     stream = stream or sys.stderr
     t0 = time.perf_counter()
@@ -433,16 +430,8 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
     lo0, hi0 = max(lo0, r_min), min(hi0, r_max)
 
     built = build(cfg.base)
-    paths = tuple(a.path for a in cfg.axes)
-    cc = cfg.base.coupling
-    A = topology_pattern(cc.topology, built.p, cc.master, cc.matrix)
-    A = A[..., None] if A.ndim == 2 else A
-    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
+    paths, pattern, root_key, rho_fric, substeps = sweep_inputs(cfg, built)
     ic_spec = cfg.initial
-    root_key = S.ic_root_key(ic_spec)
-    rho_fric = _friction_rate(built)
-    substeps = (_choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric)
-                if built.substeps_auto else built.substeps)
     nG, nD = S.n_gain_points(cfg), int(ic_spec.count)
     E = nG * nD
     vals = S.gain_values(cfg, np.arange(nG))
@@ -578,7 +567,7 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
         thm3_variant=cfg.thm3.variant, thm3_eta0=json.dumps(cfg.thm3.eta0),
         thm3_mu1_star=float(mu1s), thm3_mu1_label=mu1_label,
         base_gains=json.dumps(dict(K_p=g.K_p, K_d=g.K_d, mu1=g.mu1, mu2=g.mu2,
-                                   coupling=g.coupling, topology=cc.topology)),
+                                   coupling=g.coupling, topology=cfg.base.coupling.topology)),
         provenance=json.dumps(prov, sort_keys=True, default=str),
     )
     ds = xr.Dataset({k: xr.Variable(*v) for k, v in data.items()},

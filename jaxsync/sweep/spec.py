@@ -98,7 +98,8 @@ THM3_VARIANTS = ("printed", "corrected", "sign_safe")
 MAX_AXIS_POINTS = 1_000_000
 #: Most initial conditions (len(radii) * count); c must fit fold_in's 32-bit data.
 MAX_IC = 2**31 - 1
-#: Per-run result fields (engine.RESULT_FIELDS; counted as float64 each for the estimate).
+#: Per-run result fields (len(engine.RESULT_FIELDS), kept literal so that this module does not
+#: import jax; tests/test_sweep_spec.py checks they agree). Counted as float64 each.
 RESULT_FIELDS = 17
 #: Bytes of working memory per trajectory and state number in a chunk: the RK4 stages, the
 #: state, the metric accumulators (about 12 copies of the 4 p n state, float64).
