@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 
 EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_IO = 0, 1, 2, 3
@@ -88,8 +89,67 @@ def _default_cpu_devices():
     os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
 
 
+def _init_distributed(args) -> None:
+    """jax.distributed.initialize with the CLI's coordinator/process options; what is not
+    given is auto-detected by JAX (SLURM, Open MPI, Cloud TPU, JAX_COORDINATOR_ADDRESS)."""
+    import jax
+    if args.coordinator:
+        _precheck_coordinator(args.coordinator, args.process_id, args.init_timeout)
+    try:
+        jax.distributed.initialize(coordinator_address=args.coordinator,
+                                   num_processes=args.num_processes, process_id=args.process_id,
+                                   initialization_timeout=args.init_timeout)
+    except (RuntimeError, ValueError, TypeError) as exc:
+        msg = " ".join(str(exc).split())[:300]
+        raise CliError(f"jax.distributed.initialize failed: {msg}", 2)
+
+
+def _precheck_coordinator(addr: str, process_id: int, timeout_s: float) -> None:
+    """Clear one-line errors for the common multi-host mistakes, before JAX's coordination
+    client (which aborts the whole process with a C++ stack trace when it cannot connect):
+    a malformed address, a coordinator port that process 0 cannot bind, a coordinator that
+    another process cannot reach within the initialisation timeout."""
+    import socket
+    host, sep, port_s = addr.rpartition(":")
+    if not sep or not host or not port_s.isdigit() or not 0 < int(port_s) < 65536:
+        raise CliError(f"--coordinator {addr!r} is not HOST:PORT", 2)
+    port = int(port_s)
+    if process_id == 0:
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+                sock.bind(("", port))
+        except OSError as exc:
+            raise CliError(f"--coordinator {addr}: process 0 cannot listen on port {port} "
+                           f"({exc.strerror or exc})", 2)
+        return
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            socket.create_connection((host.strip("[]"), port), timeout=1.0).close()
+            return
+        except OSError as exc:
+            if time.monotonic() >= deadline:
+                raise CliError(f"--coordinator {addr}: not reachable within {timeout_s:g} s "
+                               f"({exc.strerror or exc}); is process 0 running?", 2)
+            time.sleep(0.5)
+
+
+def _check_distributed_args(args) -> bool:
+    """Whether this is a multi-host run; bad option combinations exit 2 before any output."""
+    given = [args.coordinator, args.num_processes, args.process_id]
+    if any(v is not None for v in given) and not all(v is not None for v in given):
+        raise CliError("--coordinator, --num-processes and --process-id go together "
+                       "(or give none of them and let JAX detect the cluster)", 2)
+    if args.num_processes is not None and not (args.num_processes >= 1 and
+                                               0 <= args.process_id < args.num_processes):
+        raise CliError(f"--process-id {args.process_id} is not in 0..{args.num_processes - 1} "
+                       f"(--num-processes {args.num_processes})", 2)
+    return bool(args.distributed or args.coordinator)
+
+
 def cmd_sweep(args) -> int:
     from .sweep.spec import load_sweep_config
+    distributed = _check_distributed_args(args)
     cfg = load_sweep_config(args.sweep, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / cfg.name
     _probe_writable(out)
@@ -97,9 +157,8 @@ def cmd_sweep(args) -> int:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
     _default_cpu_devices()
     _setup_jax()
-    if args.distributed:
-        import jax
-        jax.distributed.initialize()
+    if distributed:
+        _init_distributed(args)
     from .sweep.engine import run_sweep
     from .sweep.store import StoreError
     try:
@@ -165,7 +224,15 @@ def make_parser():
     s.add_argument("--max-points", type=int, default=2_000_000)
     s.add_argument("--chunk-size", type=int, default=None, help="runs per chunk (not result-affecting)")
     s.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
-    s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (multi-host)")
+    s.add_argument("--distributed", action="store_true",
+                   help="multi-host: jax.distributed.initialize() (cluster auto-detected unless "
+                        "--coordinator/--num-processes/--process-id are given); every process "
+                        "runs the same command on the same (shared) output folder")
+    s.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="multi-host coordinator address (process 0's host); implies --distributed")
+    s.add_argument("--num-processes", type=int, default=None, help="multi-host process count")
+    s.add_argument("--process-id", type=int, default=None, help="this process's index")
+    s.add_argument("--init-timeout", type=int, default=300, help=argparse.SUPPRESS)
     s.add_argument("--no-plot", action="store_true")
     s.set_defaults(func=cmd_sweep)
     rd = sub.add_parser("radius", help="critical radius per direction by geometric bisection")

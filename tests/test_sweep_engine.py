@@ -15,14 +15,15 @@ Cost control (CI: 2 cores, this file <= 4 min): few distinct compiled chunk prog
   4 ICs = 48 runs at 8 substeps (7 chunks of ~0.3 s, slow enough to land a kill between
   chunks; no confirmations).
 
-Bitwise contract: results are bitwise identical across chunk sizes (1, 7, 64), confirmations
-included (E1), and across device counts (1 vs 4, E2) except for a rare ~1e-14 difference in the
-final ||s_c|| of rows confirmed at finer steps (E2_FINAL_RTOL; a strict xfail pins the rest).
+Bitwise contract: results are bitwise identical across chunk sizes (1, 7, 64) and across
+device counts (1 vs 4), finer-step confirmations included (E1, E2).
 What makes it hold: the sweep kernel is
 elementwise (jaxsync.unrolled, jaxsync._trig; the spectral-radius estimate sums in a fixed
 order), so no reduction or matmul whose order XLA picks per batch shape is left; and every
 device runs a batch of at least engine.MIN_ROWS_PER_DEVICE = 2 rows, because at one row XLA
-compiles scalar code that rounds differently. The same scalar-code effect makes a loop of
+compiles scalar code that rounds differently; and everything the elements share (problem,
+gains, key, thresholds, dt) is a traced argument, because XLA constant-folds closure constants
+differently in the 1-device and the multi-device program. The same scalar-code effect makes a loop of
 UNBATCHED single runs differ from a chunk by a few ulps that grow along the trajectory (B7,
 <= 2e-10 relative on chaotic rows): test_b7 checks statuses exactly and floats to LAYOUT_RTOL,
 and a strict xfail pins the bitwise B7 claim so that it flips if XLA's codegen changes.
@@ -248,26 +249,22 @@ def loop_runs(ref):
     """B7: every reference row recomputed as a single (unbatched) run, one by one.
 
     The single run is the engine's per-element computation (element_gains, sample_ic,
-    state_from_xi, simulate with a traced substep count) under one jit, without vmap: so only
-    batching differs. (``simulate_jit`` takes substeps as a static argument, which compiles a
-    different loop, and eager ``sample_ic`` rounds differently from the fused one, so it
-    would test more than B7's vmap-vs-loop claim; measured: it differs by ~1 ulp in s_c0.)"""
+    run_element with a traced substep count and the engine's traced shared constants) under
+    one jit, without vmap: so only batching differs. (``simulate_jit`` takes substeps as a
+    static argument, which compiles a different loop, and eager ``sample_ic`` rounds
+    differently from the fused one, so it would test more than B7's vmap-vs-loop claim;
+    measured: it differs by ~1 ulp in s_c0.)"""
     cfg = S.load_sweep_config(SWEEP)
     ei = engine_inputs(cfg)
     b = ei.built
+    consts = E.element_consts(b, ei.pattern, ei.key, ei.rho_fric)
 
     @jax.jit
-    def single(v, c, substeps):
-        gains = element_gains(b.gains, ei.pattern, dict(zip(ei.paths, v)))
-        xi, _ = S.sample_ic(cfg.initial, ei.key, c, b.p, b.n, b.dtype)
-        y0 = S.state_from_xi(b.problem.trajectory, xi, cfg.initial.family)
-        m, _ = simulate(b.problem, gains, y0, b.dt, b.thresholds, controller=b.controller,
-                        n_steps=b.n_steps, substeps=substeps)
-        return dict(status=m["status"], peak_s_c=m["peak_s_c"], final_s_c=m["final_s_c"],
-                    s_c0=m["s_c0"], window_max=m["window_max"], decay_rate=m["decay_rate"],
-                    ise=m["ise"], peak_tau=jnp.max(m["peak_tau"]),
-                    final_e=jnp.max(m["final_e"]), peak_e_pair=jnp.max(m["peak_e_pair"]),
-                    t_fail=m["t_fail"], last_above=m["last_above"])
+    def single(v, c, substeps, k):
+        gains = element_gains(k["base"], k["pattern"], dict(zip(ei.paths, v)))
+        xi, radius = S.sample_ic(cfg.initial, k["key"], c, b.p, b.n, b.dtype)
+        return E.run_element(k, gains, xi, radius, substeps, family=cfg.initial.family,
+                             n_steps=b.n_steps, controller=b.controller)
 
     n_ic = S.n_ic(cfg)
     rows = []
@@ -277,8 +274,9 @@ def loop_runs(ref):
         v = jnp.asarray([vals[p][0] for p in ei.paths], b.dtype)
         # the substeps the stored metrics were computed with (confirmed rows: h1/2)
         sub = jnp.int32(ref.arrays["substeps"][g])
-        rows.append({k: np.asarray(x) for k, x in single(v, jnp.int32(c), sub).items()})
-    return {k: np.stack([r[k] for r in rows]).astype(RESULT_FIELDS[k]) for k in rows[0]}
+        rows.append({k: np.asarray(x) for k, x in single(v, jnp.int32(c), sub, consts).items()})
+    return {k: np.stack([r[k] for r in rows]).astype(RESULT_FIELDS[k]) for k in rows[0]
+            if k in RESULT_FIELDS}
 
 
 # ------------------------------------------------------------------------------ B7
@@ -320,29 +318,47 @@ def test_e1_bitwise(layouts, cs):
     assert_bitwise(layouts[REF_CHUNK], layouts[cs])
 
 
-#: E2 exception: in confirmation batches (substeps > 1) the 4-device program computes the final
-#: ||s_c|| of a row slightly differently (measured: 1 row of 36, 0.7280933549537476 vs
-#: ...7673, 2.7e-14 relative = 177 ulp; the state and every other field bitwise equal). The
-#: likely mechanism: XLA contracts a*b + c into an FMA depending on fusion, and w = z - mu1
-#: q_tilde in ||s_c|| (34) cancels heavily near convergence, which magnifies a last-bit
-#: difference of the product. 1e-12 relative bounds it with a 30x margin.
-E2_FINAL_RTOL = 1e-12
-
-
 def test_e2_one_vs_four_devices(devices):
     a, b = devices[1], devices[4]
     assert (a["confirmed"] == 1).any()                          # the confirmation path too
-    assert_bitwise(a, b, [k for k in RESULT_FIELDS if k != "final_s_c"])
-    main = a["confirmed"] == 0
-    assert a["final_s_c"][main].tobytes() == b["final_s_c"][main].tobytes()
-    np.testing.assert_allclose(a["final_s_c"], b["final_s_c"], rtol=E2_FINAL_RTOL, atol=0)
+    assert_bitwise(a, b)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "RELIABILITY E2 fully bitwise: final_s_c of a confirmed row (substeps 4) differs by 2.7e-14 "
-    "relative between the 1-device and the 4-device program (see E2_FINAL_RTOL)"))
-def test_e2_bitwise_including_confirmations(devices):
-    assert_bitwise(devices[1], devices[4])
+def _free_port() -> int:
+    import socket
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        return sock.getsockname()[1]
+
+
+def test_multihost_two_processes_bitwise(devices, tmp_path):
+    """Issue 4 multi-host: two jax.distributed processes (one CPU device each, coordinator on
+    localhost) on one output folder split the chunks by index, process 0 waits for the other's
+    chunks and assembles results.nc once; every result equals the 1-process run bitwise and
+    each chunk was written exactly once."""
+    out = tmp_path / "out"
+    port = _free_port()
+    procs = [subprocess.Popen(
+        sub_cmd(out, ()) + ["--coordinator", f"localhost:{port}", "--num-processes", "2",
+                            "--process-id", str(i)],
+        env=sub_env(1), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for i in (0, 1)]
+    errs = []
+    for p in procs:
+        _, err = p.communicate(timeout=400)
+        errs.append(err)
+        assert p.returncode == 0, err[-3000:]
+    assert "process 1 of 2 finished its chunks" in errs[1]
+    assert "wrote" in errs[0] and "results.nc" in errs[0]
+    opens = [r for r in read_manifest(out / "manifest.jsonl") if r.get("event") == "open"]
+    assert len(opens) == 1                                    # only process 0 opens (lock, config)
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["process_count"] == 2
+    ev = chunk_events(out)
+    assert sorted(ev) == [(g, min(g + SUB_CHUNK, N_REF)) for g in range(0, N_REF, SUB_CHUNK)]
+    pids = {r["pid"] for r in read_manifest(out / "manifest.jsonl") if r.get("event") == "chunk"}
+    assert len(pids) == 2                                     # both processes did chunks
+    assert_bitwise(devices[1], per_run(out))
 
 
 # ------------------------------------------------------------------------------ C14
@@ -662,6 +678,24 @@ def test_cli_bad_sweep_overrides_exit_2_one_line(tmp_path, overrides, pattern):
     assert "\n" not in line and "Traceback" not in line and line.startswith("jaxsync: error:")
     assert re.search(pattern, line), line
     assert not out.exists()                                     # refused before any output
+
+
+@pytest.mark.parametrize("opts,pattern", [
+    (["--coordinator", "localhost:1"], r"--coordinator, --num-processes and --process-id go together"),
+    (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"],
+     r"--process-id 2 is not in 0\.\.1"),
+    (["--coordinator", "localhost", "--num-processes", "2", "--process-id", "1"],
+     r"--coordinator 'localhost' is not HOST:PORT"),
+    # a worker whose coordinator is not there: a one-line error, not JAX's C++ abort
+    (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "1",
+      "--init-timeout", "1"], r"localhost:1: not reachable within 1 s.*is process 0 running"),
+])
+def test_cli_bad_multihost_options_exit_2_one_line(tmp_path, opts, pattern):
+    out = tmp_path / "out"
+    rc, _, err = run_cli(SWEEP, "-o", out, "--no-plot", *opts)
+    line = err.strip()
+    assert rc == 2 and "\n" not in line and re.search(pattern, line), line
+    assert not chunk_files(out) and not (out / "config.json").exists()
 
 
 def test_cli_bad_sweep_file_names_key_and_line(tmp_path):

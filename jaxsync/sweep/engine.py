@@ -90,15 +90,17 @@ class ChunkProgram:
 def element_consts(built, pattern, root_key, rho_fric: float) -> dict:
     """What every element of a sweep shares, as a pytree passed to the chunk program as a
     traced (replicated) argument: problem, base gains, coupling pattern, IC root key,
-    thresholds, friction time scale."""
+    thresholds, friction time scale, output step dt [s]. dt too: as a closure constant XLA
+    folded it into the stage times differently in the 1-device and the multi-device program
+    (measured: a confirmed row's final ||s_c|| 2.7e-14 apart at substeps 4)."""
     import jax.numpy as jnp
     dtype = built.dtype
     return dict(problem=built.problem, base=built.gains, pattern=pattern, key=root_key,
                 thr=type(built.thresholds)(*(jnp.asarray(v, dtype) for v in built.thresholds)),
-                rho_fric=jnp.asarray(rho_fric, dtype))
+                rho_fric=jnp.asarray(rho_fric, dtype), dt=jnp.asarray(built.dt, dtype))
 
 
-def run_element(k: dict, gains, xi, radius, substeps, *, family: str, dt: float, n_steps: int,
+def run_element(k: dict, gains, xi, radius, substeps, *, family: str, n_steps: int,
                 controller: str) -> dict:
     """One sweep element from its gains and error-space initial condition xi (4, p, n): the
     simulation's online metrics as the per-run result fields (without rho, see rate_element)."""
@@ -107,7 +109,7 @@ def run_element(k: dict, gains, xi, radius, substeps, *, family: str, dt: float,
     from ..simulate import simulate
     from . import spec as S
     y0 = S.state_from_xi(k["problem"].trajectory, xi, family)
-    m, _ = simulate(k["problem"], gains, y0, dt, k["thr"], controller=controller,
+    m, _ = simulate(k["problem"], gains, y0, k["dt"], k["thr"], controller=controller,
                     n_steps=n_steps, substeps=substeps)
     return dict(status=m["status"], peak_s_c=m["peak_s_c"], final_s_c=m["final_s_c"],
                 s_c0=m["s_c0"], window_max=m["window_max"], decay_rate=m["decay_rate"],
@@ -137,7 +139,7 @@ def make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric: float
     from . import spec as S
 
     dtype = built.dtype
-    n_steps, controller, dt = built.n_steps, built.controller, built.dt
+    n_steps, controller = built.n_steps, built.controller
     p, n = built.p, built.n
     consts = element_consts(built, pattern, root_key, rho_fric)
 
@@ -148,7 +150,7 @@ def make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric: float
 
     def element(vals, c, substeps, k):
         gains, xi, radius = setup(vals, c, k)
-        return run_element(k, gains, xi, radius, substeps, family=ic_spec.family, dt=dt,
+        return run_element(k, gains, xi, radius, substeps, family=ic_spec.family,
                            n_steps=n_steps, controller=controller)
 
     def rate(vals, c, k):
@@ -495,8 +497,12 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
     code = 0
     try:
         pending = store.pending()
-        if jax.process_count() > 1:
-            pending = [r for k, r in enumerate(pending) if k % jax.process_count() == jax.process_index()]
+        n_proc, proc = jax.process_count(), jax.process_index()
+        if n_proc > 1:
+            # A process's share is fixed by chunk index, not by position in its pending list:
+            # the processes scan the folder at different moments (another may already have
+            # written a chunk), and a positional split would then skip or repeat chunks.
+            pending = [r for r in pending if (r[0] // C) % n_proc == proc]
         log.info("sweep %s: %d runs, %d pending chunks of %d, substeps %d, %d device(s)",
                  sweep_id, N, len(pending), C, substeps, prog.n_devices)
         print(f"jaxsync sweep {cfg.name}: {N} runs ({S.n_gain_points(cfg)} gain sets x {N_ic} "
@@ -518,6 +524,8 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
             store.write_chunk(g0, arrays)
             computed += 1
             progress.update(g1 - g0, arrays["status"])
+        if n_proc > 1 and not worker and not stop.requested:
+            _wait_for_other_processes(store, stop, n_proc, stream)
         if stop.requested:
             code = stop.exit_code
         log.info("chunks_computed=%d", computed)
@@ -526,7 +534,11 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
                   f"/{N} runs are saved. Resume with: jaxsync "
                   + shlex.join(str(a) for a in (argv or ["sweep", "..."])), file=stream, flush=True)
             return code
-        if worker or not store.complete:
+        if worker:
+            print(f"jaxsync sweep: process {proc} of {n_proc} finished its chunks; process 0 "
+                  f"assembles results.nc", file=stream, flush=True)
+            return code
+        if not store.complete:
             return code
         assemble(cfg, built, pattern, store, out_dir, substeps)
     finally:
@@ -540,6 +552,26 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
         except ImportError:
             pass
     return code
+
+
+def _wait_for_other_processes(store, stop, n_proc: int, stream, poll_s: float = 0.5,
+                              report_s: float = 30.0) -> None:
+    """Process 0 of a multi-host run, its own share done: wait until every chunk file of the
+    other processes is in the folder and verified (they are written atomically, so a file
+    that is there is whole), then return so that results.nc is assembled once. A dead
+    process is reported by jax.distributed's heartbeat (the coordinator aborts the job);
+    SIGINT/SIGTERM here stop like anywhere else (the resume command is printed)."""
+    t_last = time.monotonic()
+    while not stop.requested:
+        store.rescan()
+        if store.complete:
+            return
+        if time.monotonic() - t_last >= report_s:
+            t_last = time.monotonic()
+            print(f"jaxsync sweep: waiting for the other {n_proc - 1} process(es): "
+                  f"{store.completed_count()}/{store.n_total} runs in the folder",
+                  file=stream, flush=True)
+        time.sleep(poll_s)
 
 
 def assemble(cfg, built, pattern, store, out_dir: Path, substeps: int):

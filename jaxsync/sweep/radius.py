@@ -294,7 +294,7 @@ def make_radius_program(built, pattern, paths, ic_spec, root_key, rho_fric: floa
                          run_element)
 
     dtype = built.dtype
-    n_steps, controller, dt = built.n_steps, built.controller, built.dt
+    n_steps, controller = built.n_steps, built.controller
     p, n = built.p, built.n
     unit = dataclasses.replace(ic_spec, radii=(1.0,))
     n_axes = len(paths)
@@ -310,7 +310,7 @@ def make_radius_program(built, pattern, paths, ic_spec, root_key, rho_fric: floa
 
     def element(vals_r, d, substeps, k):
         gains, xi, radius = setup(vals_r, d, k)
-        return run_element(k, gains, xi, radius, substeps, family=ic_spec.family, dt=dt,
+        return run_element(k, gains, xi, radius, substeps, family=ic_spec.family,
                            n_steps=n_steps, controller=controller)
 
     def rate(vals_r, d, k):

@@ -113,8 +113,9 @@ THROUGHPUT_STEPS_PER_S = 2.0e6
 #: Bumped when the canonical content of the fingerprint changes meaning, or when the same
 #: config would compute different numbers: 2 = unrolled kernel with the vectorised sincos
 #: (results differ from 1 at round-off level) and the fail_var / raw_status result fields. A
-#: sweep folder of another version is refused like a changed config, never mixed.
-FINGERPRINT_VERSION = 2
+#: sweep folder of another version is refused like a changed config, never mixed. 3 = dt is a
+#: traced argument of the chunk program (it was folded in as a constant; round-off level).
+FINGERPRINT_VERSION = 3
 
 _SCALE_META = dict(kind="float", check="positive",
                    doc="joint factor on K_d, mu1 and mu2 (semi-global scaling)")
@@ -156,7 +157,9 @@ class Thm3Spec:
 
 @dataclass(frozen=True)
 class EngineSpec:
-    chunk_size: int = _f(256, "int", "runs per jit(vmap) call (not result-affecting)",
+    chunk_size: int = _f(256, "int", "runs per jit(vmap) call, split over the devices (not "
+                         "result-affecting; about 1000 per device is the fastest on CPU, "
+                         "smaller chunks save progress more often)",
                          check="positive", max=2**24)
     substeps: Any = _f(None, "int_or_auto", "RK4 steps per dt or auto; replaces the base's "
                        "simulation.substeps (null = keep it)")
