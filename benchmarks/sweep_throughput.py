@@ -61,7 +61,8 @@ T, DT, N_STEPS = 5.0, 1e-3, 5000
 BATCHES_FULL = (1, 100, 1000, 10000)
 BATCHES_QUICK = (1, 100, 1000)
 SCIPY_BATCHES = (1, 100)
-ENGINE_CHUNK = 1000          # trajectories per device call (larger batches are chunked)
+ENGINE_PER_DEVICE = 1000     # trajectories per device per call (larger batches are chunked):
+#                              the measured sweet spot for the per-device working set
 MU1, KP, KD = 50.25, 10.0, 1.0
 CFLAGS = ["-O3", "-march=native", "-fopenmp"]
 #: repeat a measurement (median) when one run is shorter than this [s]
@@ -246,7 +247,7 @@ def _build_problem(precision):
                     "simulation.precision": precision, "simulation.substeps": 1},
                axes={"gains.mu2": {"linspace": [3000.0, 10000.0, 16]}},
                initial=dict(family="full", radii=[0.5], count=max(BATCHES_FULL), seed=0),
-               engine=dict(chunk_size=ENGINE_CHUNK, substeps=1))
+               engine=dict(chunk_size=ENGINE_PER_DEVICE, substeps=1))
     cfg = S.sweep_from_mapping(raw, base_dir=str(ROOT))
     return cfg, build(cfg.base)
 
@@ -270,7 +271,7 @@ def worker_jaxsync(a):
     progs = {}
     for B in a.batches:
         prog = make_chunk_program(built, pattern, paths, cfg.initial, root_key, rho_fric,
-                                  min(B, ENGINE_CHUNK))
+                                  min(B, ENGINE_PER_DEVICE * nd))
         C = prog.chunk_size
         if C not in progs:   # AOT compile (its executable serves the later jit calls)
             args = jax.device_put((jnp.zeros((C, 1), built.dtype), jnp.zeros((C,), jnp.int32)),
@@ -636,7 +637,7 @@ def main():
                 # (10 000 = 10 sequential calls); batch 10 000 only with --one-device-all, to keep
                 # the full run near 15 minutes.
                 bs = batches if (nd == cli_devices or args.one_device_all) else \
-                    tuple(b for b in batches if b <= ENGINE_CHUNK)
+                    tuple(b for b in batches if b <= ENGINE_PER_DEVICE)
                 rows += spawn("jaxsync", dtype, bs, devices=nd)
 
     order = {"jaxsync": 0, "diffrax": 1, "numpy": 2, "scipy": 3, "C": 4}
@@ -688,7 +689,7 @@ def main():
         pass
     out = dict(benchmark="sweep_throughput", T=T, dt=DT, steps_per_trajectory=N_STEPS,
                batches=list(batches), quick=args.quick, started=started,
-               total_s=total, engine_chunk=ENGINE_CHUNK, cli_devices=cli_devices,
+               total_s=total, engine_per_device=ENGINE_PER_DEVICE, cli_devices=cli_devices,
                load_average=dict(start=load_start, end=load_end), c_build=c_cmd, gcc=gcc,
                machine=dict(platform=platform.platform(), cpu=cpu_model, cores=cores,
                             host=platform.node()),
