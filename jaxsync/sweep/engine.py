@@ -313,8 +313,10 @@ class Progress:
     """Moves when chunks finish: trajectories/s, ETA, running converged fraction. A live line
     on a terminal, plain log lines otherwise."""
 
-    def __init__(self, total: int, done: int, stream=None, every_s: float = 10.0):
+    def __init__(self, total: int, done: int, stream=None, every_s: float = 10.0,
+                 label: str = ""):
         self.total, self.done0, self.done = total, done, done
+        self.label = label
         self.converged = 0
         self.decided = 0
         self.t0 = time.perf_counter()
@@ -330,7 +332,7 @@ class Progress:
         rate = (self.done - self.done0) / el if el > 0 else float("nan")
         eta = (self.total - self.done) / rate if rate > 0 else float("nan")
         frac = self.converged / self.decided if self.decided else float("nan")
-        msg = (f"{self.done}/{self.total} runs ({100 * self.done / self.total:5.1f} %)  "
+        msg = (f"{self.label}{self.done}/{self.total} runs ({100 * self.done / self.total:5.1f} %)  "
                f"{rate:8.1f} traj/s  ETA {eta:6.0f} s  converged {frac:5.1%} (this session)")
         if self.tty:
             width = 24
@@ -509,7 +511,11 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
               f"ICs), {len(pending)} of {n_chunks} chunks to compute, {prog.n_devices} device(s), "
               f"dt {built.dt:g} s x {substeps} substeps, T {cfg.base.simulation.T:g} s",
               file=stream, flush=True)
-        progress = Progress(N, store.completed_count(), stream)
+        if n_proc > 1:   # this process's share only (the others report their own)
+            progress = Progress(sum(g1 - g0 for g0, g1 in pending), 0, stream,
+                                label=f"process {proc} of {n_proc}: ")
+        else:
+            progress = Progress(N, store.completed_count(), stream)
         computed = 0
         for g0, g1 in pending:
             if stop.requested:
