@@ -17,16 +17,18 @@ Cost control (CI: 2 cores, this file <= 4 min): few distinct compiled chunk prog
 
 Bitwise contract: results are bitwise identical across chunk sizes (1, 7, 64) and across
 device counts (1 vs 4), finer-step confirmations included (E1, E2).
-What makes it hold: the sweep kernel is
-elementwise (jaxsync.unrolled, jaxsync._trig; the spectral-radius estimate sums in a fixed
-order), so no reduction or matmul whose order XLA picks per batch shape is left; and every
-device runs a batch of at least engine.MIN_ROWS_PER_DEVICE = 2 rows, because at one row XLA
-compiles scalar code that rounds differently; and everything the elements share (problem,
-gains, key, thresholds, dt) is a traced argument, because XLA constant-folds closure constants
-differently in the 1-device and the multi-device program. The same scalar-code effect makes a loop of
-UNBATCHED single runs differ from a chunk by a few ulps that grow along the trajectory (B7,
-<= 2e-10 relative on chaotic rows): test_b7 checks statuses exactly and floats to LAYOUT_RTOL,
-and a strict xfail pins the bitwise B7 claim so that it flips if XLA's codegen changes.
+What makes it hold: the sweep kernel is elementwise (jaxsync.unrolled, jaxsync._trig; the
+spectral-radius estimate sums in a fixed order), so no reduction or matmul whose order XLA
+picks per batch shape is left; and every device runs a batch of at least
+engine.MIN_ROWS_PER_DEVICE = 2 rows, because at one row XLA compiles scalar code that rounds
+differently (XLA:CPU contracts a*b + c into FMAs per fusion, and the fusions differ); and
+everything the elements share (problem, gains, key, thresholds, dt) is a traced argument,
+because XLA constant-folds closure constants differently in the 1-device and the multi-device
+program. The same scalar-code effect makes a loop of UNBATCHED single runs differ from a chunk
+by a few ulps that grow along the trajectory (B7, <= 2e-10 relative on chaotic rows; bitwise
+with FMA off, --xla_cpu_max_isa=AVX, measured 20 % slower): test_b7 checks statuses exactly and
+floats to LAYOUT_RTOL, and a strict xfail pins the bitwise B7 claim so that it flips if XLA's
+codegen changes.
 """
 from __future__ import annotations
 
@@ -298,9 +300,12 @@ def test_b7_chunk_equals_loop_of_single_runs(ref, loop_runs):
 
 @pytest.mark.xfail(strict=True, reason=(
     "RELIABILITY B7 bitwise (vmap(sim)(batch) == [sim(x) for x in batch]) fails on CPU: an "
-    "unbatched jit(element) is compiled to scalar code that rounds differently from the "
-    "vectorised program (identical after 1 RK4 step, ~1 ulp apart after 5, <= 2e-10 rel after "
-    "500 on chaotic rows); statuses and s_c0 agree. Batched layouts ARE bitwise equal (E1, E2)"))
+    "unbatched jit(element) is fused differently from the vectorised program, and XLA:CPU always "
+    "lets LLVM contract a*b + c into FMAs inside a fusion, so the two round differently "
+    "(identical after 1 RK4 step, ~1 ulp apart after 5, <= 2e-10 rel after 500 on chaotic "
+    "rows); statuses and s_c0 agree. Measured: with XLA_FLAGS=--xla_cpu_max_isa=AVX (no FMA "
+    "instructions) this test passes, at -20 % engine throughput, so FMA stays on. Batched "
+    "layouts ARE bitwise equal (E1, E2)"))
 def test_b7_bitwise(ref, loop_runs):
     assert_bitwise(ref.arrays, loop_runs, B7_FIELDS)
 
