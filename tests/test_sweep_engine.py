@@ -146,9 +146,11 @@ def run_sub(out, n_devices, overrides=KILL_OV, n_runs=N_KILL):
     assert p.returncode == 0, p.stderr[-3000:]
     assert f"{n_runs} runs" in p.stderr and f"{n_devices} device(s)" in p.stderr, p.stderr
     prov = json.loads((Path(out) / "provenance.json").read_text())
-    # the engine rounds the chunk size up to a multiple of the device count (7 -> 8 on 4)
+    # the chunk grid is the requested size on any device count; the compiled batch is rounded
+    # up to a multiple of the device count (7 -> 8 on 4; padding rows are never written)
     assert prov["device_count"] == n_devices
-    assert prov["chunk_size"] == -(-SUB_CHUNK // n_devices) * n_devices
+    assert prov["chunk_size"] == SUB_CHUNK
+    assert prov["batch_per_call"] == -(-SUB_CHUNK // n_devices) * n_devices
     return per_run(out)
 
 
@@ -240,8 +242,8 @@ def layouts(ref, tmp_path_factory):
         out = tmp_path_factory.mktemp(f"cs{cs}") / "out"
         rc, _, err = run_cli(SWEEP, "-o", out, "--chunk-size", cs, "--no-plot")
         assert rc == 0, err
-        eff = max(cs, E.MIN_ROWS_PER_DEVICE)               # 1 device here
-        assert f"{-(-N_REF // eff)} of {-(-N_REF // eff)} chunks to compute" in err
+        # chunk size 1: 36 chunks of one run, each computed in a padded batch of 2
+        assert f"{-(-N_REF // cs)} of {-(-N_REF // cs)} chunks to compute" in err
         res[cs] = per_run(out)
     return res
 
@@ -364,6 +366,27 @@ def test_multihost_two_processes_bitwise(devices, tmp_path):
     pids = {r["pid"] for r in read_manifest(out / "manifest.jsonl") if r.get("event") == "chunk"}
     assert len(pids) == 2                                     # both processes did chunks
     assert_bitwise(devices[1], per_run(out))
+
+
+def test_multihost_mismatched_command_stops_every_process(tmp_path):
+    """A process started with another --chunk-size (another chunk grid: chunks would be skipped
+    or done twice) refuses to attach, and tells process 0, which stops waiting for it: both
+    exit 2 with one line, nothing is assembled, process 0's finished chunks stay."""
+    out = tmp_path / "out"
+    port = _free_port()
+    procs = [subprocess.Popen(
+        [*sub_cmd(out, ())[:-3], "--chunk-size", str(SUB_CHUNK + i), "--no-plot",
+         "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
+        env=sub_env(1), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for i in (0, 1)]
+    errs = [p.communicate(timeout=300)[1] for p in procs]
+    assert [p.returncode for p in procs] == [2, 2], [e[-2000:] for e in errs]
+    last = [e.strip().splitlines()[-1] for e in errs]
+    assert re.search(r"process 0 runs chunks of 7, this process 8", last[1]), last[1]
+    assert re.search(r"^jaxsync: error: process 1 stopped: process 0 runs chunks of 7.*rerun "
+                     r"the same commands to resume", last[0]), last[0]
+    assert not (out / "results.nc").exists()
+    assert {g0 // SUB_CHUNK for g0, _ in chunk_events(out)} == {0, 2, 4}   # process 0's share
 
 
 # ------------------------------------------------------------------------------ C14

@@ -454,9 +454,37 @@ def run_sweep(cfg, out_dir: Path, **kw) -> int:
     SIGINT/SIGTERM are caught from the start (build and first compile included): a signal
     before the first chunk stops before any chunk is computed, one later after the chunk in
     flight; a second signal stops at once."""
-    from .store import GracefulInterrupt
+    from .store import GracefulInterrupt, StoreError
     with GracefulInterrupt() as stop:
-        return _run_sweep(cfg, out_dir, stop=stop, **kw)
+        try:
+            code = _run_sweep(cfg, out_dir, stop=stop, **kw)
+        except StoreError as exc:
+            _tell_process_0(cfg, exc.exit_code, str(exc))
+            raise
+        except BaseException as exc:
+            _tell_process_0(cfg, 1, f"{type(exc).__name__}: {exc}")
+            raise
+        if code:
+            _tell_process_0(cfg, code, "interrupted")
+        return code
+
+
+def _tell_process_0(cfg, code: int, message: str) -> None:
+    """A multi-host process other than 0 that stops without finishing its share: leave its exit
+    code and reason in jax.distributed's key-value store, so that process 0 stops waiting for
+    its chunks (best effort; nothing to do on one process)."""
+    import jax
+    if jax.process_count() <= 1 or jax.process_index() == 0:
+        return
+    client = _kv_client()
+    if client is None:
+        return
+    from . import spec as S
+    try:
+        client.key_value_set(f"jaxsync/{S.sweep_fingerprint(cfg)}/failed/{jax.process_index()}",
+                             f"{int(code)}|{' '.join(message.split())[:500]}")
+    except Exception as exc:  # the runtime's own error type; the process is stopping anyway
+        log.warning("could not report the stop to process 0: %s", exc)
 
 
 def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=False,
@@ -480,22 +508,24 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
     N_ic = S.n_ic(cfg)
     if jax.process_count() > 1:
         devices = devices or jax.local_devices()
-    prog = make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric,
-                              chunk_size or cfg.engine.chunk_size, devices)
-    C = prog.chunk_size
+    # The chunk grid (what the chunk files cover) is the requested chunk size; the compiled
+    # batch is that rounded up to the device count (engine padding, never written). So the
+    # grid does not depend on the device count: processes of a multi-host run with different
+    # numbers of cores still agree on which chunk is whose.
+    C = int(chunk_size or cfg.engine.chunk_size)
+    prog = make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric, C, devices)
     n_chunks = -(-N // C)
     prov = provenance(sweep_id, argv, ic_spec.seed, cfg.base.simulation.precision)
-    prov.update(substeps=substeps, chunk_size=C, n_total=N, dt=built.dt, n_steps=built.n_steps)
+    prov.update(substeps=substeps, chunk_size=C, batch_per_call=prog.chunk_size, n_total=N,
+                dt=built.dt, n_steps=built.n_steps)
     store = SweepStore(out_dir, sweep_id, n_chunks, C, N)
     worker = jax.process_count() > 1 and jax.process_index() > 0
     if worker:
-        for _ in range(600):  # process 0 writes the config first
-            if (out_dir / "config.json").exists():
-                break
-            time.sleep(0.1)
-        store.open_worker()
+        _attach_worker(store, out_dir, sweep_id, C)
     else:
         store.open(S.dump_sweep_yaml(cfg), S.config_dict(cfg), prov, overwrite=overwrite)
+        if jax.process_count() > 1:
+            _announce_chunk_grid(sweep_id, C)
     code = 0
     try:
         pending = store.pending()
@@ -531,13 +561,16 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
             computed += 1
             progress.update(g1 - g0, arrays["status"])
         if n_proc > 1 and not worker and not stop.requested:
-            _wait_for_other_processes(store, stop, n_proc, stream)
+            code = _wait_for_other_processes(store, stop, n_proc, stream, sweep_id)
         if stop.requested:
             code = stop.exit_code
         log.info("chunks_computed=%d", computed)
         if code:
-            print(f"jaxsync sweep: interrupted after the chunk in flight; {store.completed_count()}"
-                  f"/{N} runs are saved. Resume with: jaxsync "
+            what = ("interrupted after the chunk in flight" if stop.requested else
+                    "another process was interrupted")
+            saved = (f"this process saved {progress.done}/{progress.total} runs of its share"
+                     if worker else f"{store.completed_count()}/{N} runs are saved")
+            print(f"jaxsync sweep: {what}; {saved}. Resume with: jaxsync "
                   + shlex.join(str(a) for a in (argv or ["sweep", "..."])), file=stream, flush=True)
             return code
         if worker:
@@ -560,24 +593,91 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
     return code
 
 
-def _wait_for_other_processes(store, stop, n_proc: int, stream, poll_s: float = 0.5,
-                              report_s: float = 30.0) -> None:
+def _kv_client():
+    """jax.distributed's key-value client (None when not available): used for the one
+    handshake of a multi-host sweep. (jax exposes it only under jax._src; its own compiler
+    uses it the same way to share executables between processes.)"""
+    try:
+        from jax._src import distributed
+        return distributed.global_state.client
+    except (ImportError, AttributeError):
+        return None
+
+
+def _announce_chunk_grid(sweep_id: str, C: int) -> None:
+    """Process 0, its store open (lock held, config and provenance written, corrupt chunks
+    quarantined): tell the other processes they may attach, and the chunk grid it uses."""
+    client = _kv_client()
+    if client is not None:
+        client.key_value_set(f"jaxsync/{sweep_id}/chunk_size", str(C))
+
+
+def _attach_worker(store, out_dir: Path, sweep_id: str, C: int, wait_s: float = 300.0) -> None:
+    """A multi-host process other than 0: wait until process 0 has opened the store, check
+    that both use the same chunk grid (else chunks would be skipped or done twice), attach."""
+    from .store import EXIT_INPUT, StoreError
+    client = _kv_client()
+    if client is not None:
+        try:
+            C0 = int(client.blocking_key_value_get(f"jaxsync/{sweep_id}/chunk_size",
+                                                   int(wait_s * 1000)))
+        except Exception as exc:  # the runtime's own error type (deadline exceeded, ...)
+            raise StoreError(f"process 0 did not open {out_dir} within {wait_s:g} s "
+                             f"({' '.join(str(exc).split())[:200]})", EXIT_INPUT)
+    else:   # no key-value client: process 0's files are the signal
+        deadline = time.monotonic() + wait_s
+        while not ((Path(out_dir) / "config.json").exists()
+                   and (Path(out_dir) / "provenance.json").exists()):
+            if time.monotonic() >= deadline:
+                raise StoreError(f"{out_dir}: process 0 wrote no sweep within {wait_s:g} s (is "
+                                 f"the output folder shared by every process?)", EXIT_INPUT)
+            time.sleep(0.1)
+        C0 = json.loads((Path(out_dir) / "provenance.json").read_text()).get("chunk_size")
+    if C0 != C:
+        raise StoreError(f"process 0 runs chunks of {C0}, this process {C}: start every process "
+                         f"with the same command (--chunk-size included)", EXIT_INPUT)
+    store.open_worker()
+
+
+def _wait_for_other_processes(store, stop, n_proc: int, stream, sweep_id: str,
+                              poll_s: float = 0.5, report_s: float = 30.0) -> int:
     """Process 0 of a multi-host run, its own share done: wait until every chunk file of the
     other processes is in the folder and verified (they are written atomically, so a file
-    that is there is whole), then return so that results.nc is assembled once. A dead
-    process is reported by jax.distributed's heartbeat (the coordinator aborts the job);
-    SIGINT/SIGTERM here stop like anywhere else (the resume command is printed)."""
+    that is there is whole); then return 0 so that results.nc is assembled once. A process
+    that stops early reports it through the key-value store (_tell_process_0): an interrupt
+    returns its exit code (130/143; the resume command is printed), an error is raised as
+    that process's StoreError. A process that dies is reported by jax.distributed's heartbeat
+    (the coordinator aborts the job). SIGINT/SIGTERM here stop like anywhere else."""
+    from .store import StoreError
+    client = _kv_client()
     t_last = time.monotonic()
     while not stop.requested:
         store.rescan()
         if store.complete:
-            return
+            return 0
+        failed = []
+        if client is not None:
+            try:
+                failed = client.key_value_dir_get(f"jaxsync/{sweep_id}/failed/")
+            except Exception:  # nothing under that key yet (or no client): keep waiting
+                failed = []
+        if failed:
+            key, val = sorted(failed)[0]
+            code_s, _, msg = val.partition("|")
+            code = int(code_s) if code_s.lstrip("-").isdigit() else 1
+            who = f"process {key.rstrip('/').rsplit('/', 1)[-1]}"
+            if code in (130, 143):
+                print(f"jaxsync sweep: {who} was interrupted", file=stream, flush=True)
+                return code
+            raise StoreError(f"{who} stopped: {msg} (the chunks written so far are kept; "
+                             f"rerun the same commands to resume)", code)
         if time.monotonic() - t_last >= report_s:
             t_last = time.monotonic()
             print(f"jaxsync sweep: waiting for the other {n_proc - 1} process(es): "
                   f"{store.completed_count()}/{store.n_total} runs in the folder",
                   file=stream, flush=True)
         time.sleep(poll_s)
+    return 0
 
 
 def assemble(cfg, built, pattern, store, out_dir: Path, substeps: int):
