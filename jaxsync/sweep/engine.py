@@ -139,23 +139,33 @@ def make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric: float
     from . import spec as S
 
     dtype = built.dtype
-    n_steps, controller = built.n_steps, built.controller
     p, n = built.p, built.n
-    consts = element_consts(built, pattern, root_key, rho_fric)
 
     def setup(vals, c, k):
         gains = element_gains(k["base"], k["pattern"], dict(zip(paths, vals)))
         xi, radius = S.sample_ic(ic_spec, k["key"], c, p, n, dtype)
         return gains, xi, radius
 
+    return program_from_setup(setup, built, ic_spec.family,
+                              element_consts(built, pattern, root_key, rho_fric), chunk_size,
+                              devices)
+
+
+def program_from_setup(setup, built, family: str, consts, chunk_size: int,
+                       devices=None) -> ChunkProgram:
+    """The chunk program of a sweep whose elements are given by ``setup(vals, index, consts)
+    -> (gains, xi, radius)``: the main run (run_element) and the rate (rate_element) of each,
+    sharded by _shard_program. Shared by the grid sweep and the radius study."""
+    n_steps, controller = built.n_steps, built.controller
+
     def element(vals, c, substeps, k):
         gains, xi, radius = setup(vals, c, k)
-        return run_element(k, gains, xi, radius, substeps, family=ic_spec.family,
-                           n_steps=n_steps, controller=controller)
+        return run_element(k, gains, xi, radius, substeps, family=family, n_steps=n_steps,
+                           controller=controller)
 
     def rate(vals, c, k):
         gains, xi, _ = setup(vals, c, k)
-        return rate_element(k, gains, xi, family=ic_spec.family, controller=controller)
+        return rate_element(k, gains, xi, family=family, controller=controller)
 
     return _shard_program(element, rate, consts, chunk_size, devices)
 

@@ -290,11 +290,9 @@ def make_radius_program(built, pattern, paths, ic_spec, root_key, rho_fric: floa
     outputs include status, peak_s_c, rho, s_c0, ..., radius (so ``engine.compute_chunk``,
     and its rule-v2 confirmation, apply unchanged)."""
     from . import spec as S
-    from .engine import (_shard_program, element_consts, element_gains, rate_element,
-                         run_element)
+    from .engine import element_consts, element_gains, program_from_setup
 
     dtype = built.dtype
-    n_steps, controller = built.n_steps, built.controller
     p, n = built.p, built.n
     unit = dataclasses.replace(ic_spec, radii=(1.0,))
     n_axes = len(paths)
@@ -308,16 +306,7 @@ def make_radius_program(built, pattern, paths, ic_spec, root_key, rho_fric: floa
         # q_dot_d0 = 0 (sample_ic's default) z = e_dot scales with them: scaling xi is exact.
         return gains, xi1 * radius, radius
 
-    def element(vals_r, d, substeps, k):
-        gains, xi, radius = setup(vals_r, d, k)
-        return run_element(k, gains, xi, radius, substeps, family=ic_spec.family,
-                           n_steps=n_steps, controller=controller)
-
-    def rate(vals_r, d, k):
-        gains, xi, _ = setup(vals_r, d, k)
-        return rate_element(k, gains, xi, family=ic_spec.family, controller=controller)
-
-    return _shard_program(element, rate, consts, max(1, chunk_size), devices)
+    return program_from_setup(setup, built, ic_spec.family, consts, max(1, chunk_size), devices)
 
 
 @dataclass
