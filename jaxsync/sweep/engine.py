@@ -342,7 +342,8 @@ class Progress:
         rate = (self.done - self.done0) / el if el > 0 else float("nan")
         eta = (self.total - self.done) / rate if rate > 0 else float("nan")
         frac = self.converged / self.decided if self.decided else float("nan")
-        msg = (f"{self.label}{self.done}/{self.total} runs ({100 * self.done / self.total:5.1f} %)  "
+        msg = (f"{self.label}{self.done}/{self.total} runs "
+               f"({100 * self.done / self.total:5.1f} %)  "
                f"{rate:8.1f} traj/s  ETA {eta:6.0f} s  converged {frac:5.1%} (this session)")
         if self.tty:
             width = 24
@@ -516,8 +517,6 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
     sweep_id = S.sweep_fingerprint(cfg)
     N = S.n_total(cfg)
     N_ic = S.n_ic(cfg)
-    if jax.process_count() > 1:
-        devices = devices or jax.local_devices()
     # The chunk grid (what the chunk files cover) is the requested chunk size; the compiled
     # batch is that rounded up to the device count (engine padding, never written). So the
     # grid does not depend on the device count: processes of a multi-host run with different
@@ -529,17 +528,17 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
     prov.update(substeps=substeps, chunk_size=C, batch_per_call=prog.chunk_size, n_total=N,
                 dt=built.dt, n_steps=built.n_steps)
     store = SweepStore(out_dir, sweep_id, n_chunks, C, N)
-    worker = jax.process_count() > 1 and jax.process_index() > 0
+    n_proc, proc = jax.process_count(), jax.process_index()
+    worker = n_proc > 1 and proc > 0
     if worker:
         _attach_worker(store, out_dir, sweep_id, C)
     else:
         store.open(S.dump_sweep_yaml(cfg), S.config_dict(cfg), prov, overwrite=overwrite)
-        if jax.process_count() > 1:
+        if n_proc > 1:
             _announce_chunk_grid(sweep_id, C)
     code = 0
     try:
         pending = store.pending()
-        n_proc, proc = jax.process_count(), jax.process_index()
         if n_proc > 1:
             # A process's share is fixed by chunk index, not by position in its pending list:
             # the processes scan the folder at different moments (another may already have
@@ -661,10 +660,17 @@ def _wait_for_other_processes(store, stop, n_proc: int, stream, sweep_id: str,
     from .store import StoreError
     client = _kv_client()
     t_last = time.monotonic()
+    seen = None
     while not stop.requested:
-        store.rescan()
-        if store.complete:
-            return 0
+        # Re-verify (checksums of every chunk file) only when the listing changed: a poll is
+        # then one directory read, not a read of the whole sweep every poll_s.
+        d = store.chunks_dir
+        names = frozenset(os.listdir(d)) if d.is_dir() else frozenset()
+        if names != seen:
+            seen = names
+            store.rescan()
+            if store.complete:
+                return 0
         failed = []
         if client is not None:
             try:
