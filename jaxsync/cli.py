@@ -164,7 +164,8 @@ def cmd_sweep(args) -> int:
     try:
         return run_sweep(cfg, out, argv=["sweep"] + list(args.raw_argv), chunk_size=args.chunk_size,
                          overwrite=args.overwrite, allow_large=args.allow_large,
-                         max_points=args.max_points, plot=not args.no_plot)
+                         max_points=args.max_points, plot=not args.no_plot,
+                         shared_grace_s=args.shared_grace)
     except StoreError as exc:
         raise CliError(str(exc), exc.exit_code)
 
@@ -233,6 +234,8 @@ def make_parser():
     s.add_argument("--num-processes", type=int, default=None, help="multi-host process count")
     s.add_argument("--process-id", type=int, default=None, help="this process's index")
     s.add_argument("--init-timeout", type=int, default=300, help=argparse.SUPPRESS)
+    # how long process 0 waits for the chunk files of workers that say they are done (tests)
+    s.add_argument("--shared-grace", type=float, default=None, help=argparse.SUPPRESS)
     s.add_argument("--no-plot", action="store_true")
     s.set_defaults(func=cmd_sweep)
     rd = sub.add_parser("radius", help="critical radius per direction by geometric bisection")

@@ -60,7 +60,7 @@ from jaxsync.simulate import simulate
 from jaxsync.sweep import engine as E
 from jaxsync.sweep import spec as S
 from jaxsync.sweep.engine import RESULT_FIELDS, compute_chunk, element_gains, make_chunk_program
-from jaxsync.sweep.store import SweepStore, open_results, read_manifest
+from jaxsync.sweep.store import StoreError, SweepStore, open_results, read_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = ROOT / "tests" / "data" / "sweep_tiny.yaml"
@@ -338,6 +338,42 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+def mh_cmd(out, i, port, *extra, overrides=()):
+    """Process i of a 2-process job (one CPU device each, coordinator on localhost)."""
+    return [*sub_cmd(out, overrides), *extra, "--coordinator", f"localhost:{port}",
+            "--num-processes", "2", "--process-id", str(i)]
+
+
+def run_job(cmds, logs_dir, timeout=300.0):
+    """Start every process of a multi-host job at once and wait for all of them: (exit codes,
+    outputs). Output goes to files, not pipes, so that no process blocks on an undrained pipe
+    while the test waits for another; on timeout every process is killed and the test fails
+    with every process's output, so that a hang is diagnosable."""
+    logs = [Path(logs_dir) / f"process{i}.log" for i in range(len(cmds))]
+    procs = []
+    for cmd, log_path in zip(cmds, logs):
+        with open(log_path, "w") as fh:
+            procs.append(subprocess.Popen(cmd, env=sub_env(1), cwd=ROOT, stdout=fh,
+                                          stderr=subprocess.STDOUT, text=True))
+    deadline = time.monotonic() + timeout
+    while any(p.poll() is None for p in procs) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    hung = [i for i, p in enumerate(procs) if p.poll() is None]
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait()
+    outs = [log_path.read_text() for log_path in logs]
+    assert not hung, (f"process(es) {hung} still running after {timeout:g} s\n" + "\n".join(
+        f"--- process {i} (rc {p.returncode}):\n{o[-4000:]}"
+        for i, (p, o) in enumerate(zip(procs, outs))))
+    return [p.returncode for p in procs], outs
+
+
+def last_line(text: str) -> str:
+    return text.strip().splitlines()[-1]
+
+
 def test_multihost_two_processes_bitwise(devices, tmp_path):
     """Issue 4 multi-host: two jax.distributed processes (one CPU device each, coordinator on
     localhost) on one output folder split the chunks by index, process 0 waits for the other's
@@ -345,18 +381,10 @@ def test_multihost_two_processes_bitwise(devices, tmp_path):
     each chunk was written exactly once."""
     out = tmp_path / "out"
     port = _free_port()
-    procs = [subprocess.Popen(
-        sub_cmd(out, ()) + ["--coordinator", f"localhost:{port}", "--num-processes", "2",
-                            "--process-id", str(i)],
-        env=sub_env(1), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for i in (0, 1)]
-    errs = []
-    for p in procs:
-        _, err = p.communicate(timeout=400)
-        errs.append(err)
-        assert p.returncode == 0, err[-3000:]
-    assert "process 1 of 2 finished its chunks" in errs[1]
-    assert "wrote" in errs[0] and "results.nc" in errs[0]
+    codes, outs = run_job([mh_cmd(out, i, port) for i in (0, 1)], tmp_path)
+    assert codes == [0, 0], [o[-3000:] for o in outs]
+    assert "process 1 of 2 finished its chunks" in outs[1]
+    assert "wrote" in outs[0] and "results.nc" in outs[0]
     opens = [r for r in read_manifest(out / "manifest.jsonl") if r.get("event") == "open"]
     assert len(opens) == 1                                    # only process 0 opens (lock, config)
     prov = json.loads((out / "provenance.json").read_text())
@@ -370,23 +398,119 @@ def test_multihost_two_processes_bitwise(devices, tmp_path):
 
 def test_multihost_mismatched_command_stops_every_process(tmp_path):
     """A process started with another --chunk-size (another chunk grid: chunks would be skipped
-    or done twice) refuses to attach, and tells process 0, which stops waiting for it: both
-    exit 2 with one line, nothing is assembled, process 0's finished chunks stay."""
+    or done twice) refuses to attach, and tells process 0, which stops after its chunk in
+    flight: both exit 2 with one line, nothing is assembled, process 0's finished chunks (of
+    its own share only) stay."""
     out = tmp_path / "out"
     port = _free_port()
-    procs = [subprocess.Popen(
-        [*sub_cmd(out, ())[:-3], "--chunk-size", str(SUB_CHUNK + i), "--no-plot",
-         "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
-        env=sub_env(1), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for i in (0, 1)]
-    errs = [p.communicate(timeout=300)[1] for p in procs]
-    assert [p.returncode for p in procs] == [2, 2], [e[-2000:] for e in errs]
-    last = [e.strip().splitlines()[-1] for e in errs]
+    codes, outs = run_job([[*mh_cmd(out, i, port)[:-6], "--chunk-size", str(SUB_CHUNK + i),
+                            *mh_cmd(out, i, port)[-6:]] for i in (0, 1)], tmp_path)
+    assert codes == [2, 2], [o[-2000:] for o in outs]
+    last = [last_line(o) for o in outs]
     assert re.search(r"process 0 runs chunks of 7, this process 8", last[1]), last[1]
     assert re.search(r"^jaxsync: error: process 1 stopped: process 0 runs chunks of 7.*rerun "
                      r"the same commands to resume", last[0]), last[0]
     assert not (out / "results.nc").exists()
-    assert {g0 // SUB_CHUNK for g0, _ in chunk_events(out)} == {0, 2, 4}   # process 0's share
+    done = {g0 // SUB_CHUNK for g0, _ in chunk_events(out)}
+    # process 0's share only; usually not all of it (it stops after the chunk in flight once
+    # told; when it is told is scheduling: the early stop itself is test_a_peers_stop_...)
+    assert done <= {0, 2, 4}, done
+    assert covered_idx(out).size == sum(min(SUB_CHUNK, N_REF - k * SUB_CHUNK) for k in done)
+
+
+def test_multihost_process_0_refusal_reaches_the_workers(tmp_path):
+    """Process 0 refuses the folder (it holds another sweep) before it announces the chunk
+    grid: the worker is told at once (process 0's reason and exit code), instead of waiting
+    out its attach timeout; nothing is computed."""
+    out = tmp_path / "out"
+    SweepStore(out, "another-sweep", 1, 7, 7).open("name: other\n", {"name": "other"},
+                                                   {}).close()
+    before = sorted(p.name for p in out.iterdir())
+    port = _free_port()
+    t0 = time.monotonic()
+    codes, outs = run_job([mh_cmd(out, i, port) for i in (0, 1)], tmp_path)
+    assert codes == [2, 2], [o[-2000:] for o in outs]
+    last = [last_line(o) for o in outs]
+    assert re.search(r"^jaxsync: error: .* holds sweep another-sweep", last[0]), last[0]
+    assert re.search(r"^jaxsync: error: process 0 stopped: .* holds sweep another-sweep",
+                     last[1]), last[1]
+    assert time.monotonic() - t0 < 120                      # not the 600 s attach timeout
+    assert sorted(p.name for p in out.iterdir()) == before   # the other sweep is untouched
+    assert chunk_files(out) == []
+
+
+def test_multihost_folder_not_shared_is_diagnosed(tmp_path):
+    """A worker whose output folder is not process 0's (another host's local copy of the same
+    sweep) writes its chunks there; process 0 must not wait for them forever: once every
+    worker says it is done and its chunks stay missing for the grace period, process 0 exits 3
+    naming the first missing runs; both folders keep what was written."""
+    cfg = S.load_sweep_config(SWEEP, [])
+    a, b = tmp_path / "a", tmp_path / "b"
+    n_chunks = -(-N_REF // SUB_CHUNK)
+    SweepStore(b, S.sweep_fingerprint(cfg), n_chunks, SUB_CHUNK, N_REF).open(
+        S.dump_sweep_yaml(cfg), S.config_dict(cfg), {"chunk_size": SUB_CHUNK}).close()
+    port = _free_port()
+    codes, outs = run_job([mh_cmd(a, 0, port, "--shared-grace", "1"), mh_cmd(b, 1, port)],
+                          tmp_path)
+    assert codes == [3, 0], [o[-2000:] for o in outs]
+    assert re.search(r"^jaxsync: error: every process finished its chunks, but 3 chunk "
+                     r"file\(s\) \(runs 7..13 first\) are not in .*a/chunks after 1 s: is the "
+                     r"output folder one shared folder on every host\?", last_line(outs[0])), outs[0]
+    assert {g0 // SUB_CHUNK for g0, _ in chunk_events(a)} == {0, 2, 4}
+    assert {g0 // SUB_CHUNK for g0, _ in chunk_events(b)} == {1, 3, 5}
+    assert not (a / "results.nc").exists()
+
+
+@pytest.mark.parametrize("me", [0, 1])
+def test_a_peers_stop_stops_this_process_between_chunks(tmp_path, monkeypatch, me):
+    """Every process checks between chunks whether another one stopped early: interrupted ->
+    it stops with the same exit code and prints the resume command; failed -> that error,
+    reported in turn. In-process, as process 0 (which opens the folder and announces the grid)
+    or as worker 1, with a fake key-value store holding the other process's stop; nothing is
+    computed (the check comes before the first chunk)."""
+    from jaxsync.sweep import multihost
+    cfg = S.load_sweep_config(SWEEP, [])
+    sid = S.sweep_fingerprint(cfg)
+    out = tmp_path / "out"
+    kv = {}
+    if me == 1:                                              # process 0's part, done already
+        SweepStore(out, sid, -(-N_REF // SUB_CHUNK), SUB_CHUNK, N_REF).open(
+            S.dump_sweep_yaml(cfg), S.config_dict(cfg), {"chunk_size": SUB_CHUNK}).close()
+        kv[f"{multihost.KV}/grid"] = json.dumps({"sweep_id": sid, "chunk_size": SUB_CHUNK})
+
+    class Client:
+        def blocking_key_value_get(self, key, ms):
+            return kv[key]
+
+        def key_value_dir_get(self, prefix):
+            return [(k, v) for k, v in kv.items() if k.startswith(prefix)]
+
+        def key_value_set(self, key, value):
+            kv[key] = value
+
+    monkeypatch.setattr(multihost, "kv_client", lambda: Client())
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    monkeypatch.setattr(jax, "process_index", lambda: me)
+    peer = 1 - me
+    saved = "this process saved 0/15 runs of its share" if me else "0/36 runs are saved"
+    for val, want in (("130|interrupted", 130), ("3|disk full", None)):
+        kv[f"{multihost.KV}/failed/{peer}"] = val
+        err = io.StringIO()
+        if want is None:
+            with pytest.raises(StoreError, match=rf"^process {peer} stopped: disk full \(the "
+                                                 r"chunks written so far are kept; rerun the"):
+                E.run_sweep(cfg, out, argv=["sweep", "x"], chunk_size=SUB_CHUNK, plot=False,
+                            stream=err)
+        else:
+            assert E.run_sweep(cfg, out, argv=["sweep", "x"], chunk_size=SUB_CHUNK,
+                               plot=False, stream=err) == want
+            assert re.search(rf"another process was interrupted; {saved}\. Resume with: "
+                             r"jaxsync sweep x", err.getvalue()), err.getvalue()
+    assert chunk_files(out) == []                            # stopped before its first chunk
+    # ... and told the others in turn (process 0 that had announced keeps its grid)
+    assert kv[f"{multihost.KV}/failed/{me}"].startswith(f"3|process {peer} stopped: disk full")
+    if me == 0:
+        assert json.loads(kv[f"{multihost.KV}/grid"])["sweep_id"] == sid
 
 
 # ------------------------------------------------------------------------------ C14

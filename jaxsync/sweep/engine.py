@@ -464,46 +464,32 @@ def run_sweep(cfg, out_dir: Path, **kw) -> int:
 
     SIGINT/SIGTERM are caught from the start (build and first compile included): a signal
     before the first chunk stops before any chunk is computed, one later after the chunk in
-    flight; a second signal stops at once."""
+    flight; a second signal stops at once. In a multi-host job every early stop is reported to
+    the other processes (:mod:`.multihost`)."""
+    from . import multihost
     from .store import GracefulInterrupt, StoreError
+    state = {"announced": False}
     with GracefulInterrupt() as stop:
         try:
-            code = _run_sweep(cfg, out_dir, stop=stop, **kw)
+            code = _run_sweep(cfg, out_dir, stop=stop, mh_state=state, **kw)
         except StoreError as exc:
-            _tell_process_0(cfg, exc.exit_code, str(exc))
+            multihost.report_stop(exc.exit_code, str(exc), state["announced"])
             raise
         except BaseException as exc:
-            _tell_process_0(cfg, 1, f"{type(exc).__name__}: {exc}")
+            multihost.report_stop(1, f"{type(exc).__name__}: {exc}", state["announced"])
             raise
         if code:
-            _tell_process_0(cfg, code, "interrupted")
+            multihost.report_stop(code, "interrupted", state["announced"])
         return code
 
 
-def _tell_process_0(cfg, code: int, message: str) -> None:
-    """A multi-host process other than 0 that stops without finishing its share: leave its exit
-    code and reason in jax.distributed's key-value store, so that process 0 stops waiting for
-    its chunks (best effort; nothing to do on one process)."""
-    import jax
-    if jax.process_count() <= 1 or jax.process_index() == 0:
-        return
-    client = _kv_client()
-    if client is None:
-        return
-    from . import spec as S
-    try:
-        client.key_value_set(f"jaxsync/{S.sweep_fingerprint(cfg)}/failed/{jax.process_index()}",
-                             f"{int(code)}|{' '.join(message.split())[:500]}")
-    except Exception as exc:  # the runtime's own error type; the process is stopping anyway
-        log.warning("could not report the stop to process 0: %s", exc)
-
-
-def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=False,
-               allow_large=False, max_points=2_000_000, plot=True, devices=None,
-               stream=None) -> int:
+def _run_sweep(cfg, out_dir: Path, *, stop, mh_state, argv=(), chunk_size=None,
+               overwrite=False, allow_large=False, max_points=2_000_000, plot=True, devices=None,
+               stream=None, shared_grace_s=None) -> int:
     import jax
 
     from ..build import build
+    from . import multihost
     from . import spec as S
     from .store import SweepStore
 
@@ -531,12 +517,14 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
     n_proc, proc = jax.process_count(), jax.process_index()
     worker = n_proc > 1 and proc > 0
     if worker:
-        _attach_worker(store, out_dir, sweep_id, C)
+        multihost.attach_worker(store, out_dir, sweep_id, C)
     else:
         store.open(S.dump_sweep_yaml(cfg), S.config_dict(cfg), prov, overwrite=overwrite)
         if n_proc > 1:
-            _announce_chunk_grid(sweep_id, C)
+            multihost.announce(sweep_id, C, n_chunks)
+            mh_state["announced"] = True
     code = 0
+    peer = None            # (process, exit code, reason) of another process that stopped early
     try:
         pending = store.pending()
         if n_proc > 1:
@@ -559,6 +547,8 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
         for g0, g1 in pending:
             if stop.requested:
                 break
+            if n_proc > 1 and (peer := multihost.peer_stopped()) is not None:
+                break
             g = np.arange(g0, g1, dtype=np.int64)
             a, c = g // N_ic, g % N_ic
             vals = S.gain_values(cfg, a)
@@ -569,11 +559,17 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
             store.write_chunk(g0, arrays)
             computed += 1
             progress.update(g1 - g0, arrays["status"])
-        if n_proc > 1 and not worker and not stop.requested:
-            code = _wait_for_other_processes(store, stop, n_proc, stream, sweep_id)
+        if n_proc > 1 and not worker and not stop.requested and peer is None:
+            code = multihost.wait_for_workers(
+                store, stop, n_proc, stream,
+                grace_s=multihost.SHARED_GRACE_S if shared_grace_s is None else shared_grace_s)
+        log.info("chunks_computed=%d", computed)
         if stop.requested:
             code = stop.exit_code
-        log.info("chunks_computed=%d", computed)
+        elif peer is not None:
+            if peer[1] not in (130, 143):
+                raise multihost.stopped_error(peer)
+            code = peer[1]
         if code:
             what = ("interrupted after the chunk in flight" if stop.requested else
                     "another process was interrupted")
@@ -583,6 +579,7 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
                   + shlex.join(str(a) for a in (argv or ["sweep", "..."])), file=stream, flush=True)
             return code
         if worker:
+            multihost.report_done(computed)
             print(f"jaxsync sweep: process {proc} of {n_proc} finished its chunks; process 0 "
                   f"assembles results.nc", file=stream, flush=True)
             return code
@@ -600,100 +597,6 @@ def _run_sweep(cfg, out_dir: Path, *, stop, argv=(), chunk_size=None, overwrite=
         except ImportError:
             pass
     return code
-
-
-def _kv_client():
-    """jax.distributed's key-value client (None when not available): used for the one
-    handshake of a multi-host sweep. (jax exposes it only under jax._src; its own compiler
-    uses it the same way to share executables between processes.)"""
-    try:
-        from jax._src import distributed
-        return distributed.global_state.client
-    except (ImportError, AttributeError):
-        return None
-
-
-def _announce_chunk_grid(sweep_id: str, C: int) -> None:
-    """Process 0, its store open (lock held, config and provenance written, corrupt chunks
-    quarantined): tell the other processes they may attach, and the chunk grid it uses."""
-    client = _kv_client()
-    if client is not None:
-        client.key_value_set(f"jaxsync/{sweep_id}/chunk_size", str(C))
-
-
-def _attach_worker(store, out_dir: Path, sweep_id: str, C: int, wait_s: float = 300.0) -> None:
-    """A multi-host process other than 0: wait until process 0 has opened the store, check
-    that both use the same chunk grid (else chunks would be skipped or done twice), attach."""
-    from .store import EXIT_INPUT, StoreError
-    client = _kv_client()
-    if client is not None:
-        try:
-            C0 = int(client.blocking_key_value_get(f"jaxsync/{sweep_id}/chunk_size",
-                                                   int(wait_s * 1000)))
-        except Exception as exc:  # the runtime's own error type (deadline exceeded, ...)
-            raise StoreError(f"process 0 did not open {out_dir} within {wait_s:g} s "
-                             f"({' '.join(str(exc).split())[:200]})", EXIT_INPUT)
-    else:   # no key-value client: process 0's files are the signal
-        deadline = time.monotonic() + wait_s
-        while not ((Path(out_dir) / "config.json").exists()
-                   and (Path(out_dir) / "provenance.json").exists()):
-            if time.monotonic() >= deadline:
-                raise StoreError(f"{out_dir}: process 0 wrote no sweep within {wait_s:g} s (is "
-                                 f"the output folder shared by every process?)", EXIT_INPUT)
-            time.sleep(0.1)
-        C0 = json.loads((Path(out_dir) / "provenance.json").read_text()).get("chunk_size")
-    if C0 != C:
-        raise StoreError(f"process 0 runs chunks of {C0}, this process {C}: start every process "
-                         f"with the same command (--chunk-size included)", EXIT_INPUT)
-    store.open_worker()
-
-
-def _wait_for_other_processes(store, stop, n_proc: int, stream, sweep_id: str,
-                              poll_s: float = 0.5, report_s: float = 30.0) -> int:
-    """Process 0 of a multi-host run, its own share done: wait until every chunk file of the
-    other processes is in the folder and verified (they are written atomically, so a file
-    that is there is whole); then return 0 so that results.nc is assembled once. A process
-    that stops early reports it through the key-value store (_tell_process_0): an interrupt
-    returns its exit code (130/143; the resume command is printed), an error is raised as
-    that process's StoreError. A process that dies is reported by jax.distributed's heartbeat
-    (the coordinator aborts the job). SIGINT/SIGTERM here stop like anywhere else."""
-    from .store import StoreError
-    client = _kv_client()
-    t_last = time.monotonic()
-    seen = None
-    while not stop.requested:
-        # Re-verify (checksums of every chunk file) only when the listing changed: a poll is
-        # then one directory read, not a read of the whole sweep every poll_s.
-        d = store.chunks_dir
-        names = frozenset(os.listdir(d)) if d.is_dir() else frozenset()
-        if names != seen:
-            seen = names
-            store.rescan()
-            if store.complete:
-                return 0
-        failed = []
-        if client is not None:
-            try:
-                failed = client.key_value_dir_get(f"jaxsync/{sweep_id}/failed/")
-            except Exception:  # nothing under that key yet (or no client): keep waiting
-                failed = []
-        if failed:
-            key, val = sorted(failed)[0]
-            code_s, _, msg = val.partition("|")
-            code = int(code_s) if code_s.lstrip("-").isdigit() else 1
-            who = f"process {key.rstrip('/').rsplit('/', 1)[-1]}"
-            if code in (130, 143):
-                print(f"jaxsync sweep: {who} was interrupted", file=stream, flush=True)
-                return code
-            raise StoreError(f"{who} stopped: {msg} (the chunks written so far are kept; "
-                             f"rerun the same commands to resume)", code)
-        if time.monotonic() - t_last >= report_s:
-            t_last = time.monotonic()
-            print(f"jaxsync sweep: waiting for the other {n_proc - 1} process(es): "
-                  f"{store.completed_count()}/{store.n_total} runs in the folder",
-                  file=stream, flush=True)
-        time.sleep(poll_s)
-    return 0
 
 
 def assemble(cfg, built, pattern, store, out_dir: Path, substeps: int):
