@@ -339,9 +339,11 @@ def _free_port() -> int:
 
 
 def mh_cmd(out, i, port, *extra, overrides=()):
-    """Process i of a 2-process job (one CPU device each, coordinator on localhost)."""
-    return [*sub_cmd(out, overrides), *extra, "--coordinator", f"localhost:{port}",
-            "--num-processes", "2", "--process-id", str(i)]
+    """Process i of a 2-process job (one CPU device each, coordinator on localhost). The
+    connection timeout (120 s, default 300 s) is below run_job's, so that a process that
+    cannot connect ends with jax.distributed's own message instead of a test timeout."""
+    return [*sub_cmd(out, overrides), *extra, "--init-timeout", "120",
+            "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)]
 
 
 def run_job(cmds, logs_dir, timeout=300.0):
@@ -403,8 +405,8 @@ def test_multihost_mismatched_command_stops_every_process(tmp_path):
     its own share only) stay."""
     out = tmp_path / "out"
     port = _free_port()
-    codes, outs = run_job([[*mh_cmd(out, i, port)[:-6], "--chunk-size", str(SUB_CHUNK + i),
-                            *mh_cmd(out, i, port)[-6:]] for i in (0, 1)], tmp_path)
+    codes, outs = run_job([mh_cmd(out, i, port, "--chunk-size", str(SUB_CHUNK + i))
+                           for i in (0, 1)], tmp_path)          # the last --chunk-size wins
     assert codes == [2, 2], [o[-2000:] for o in outs]
     last = [last_line(o) for o in outs]
     assert re.search(r"process 0 runs chunks of 7, this process 8", last[1]), last[1]
