@@ -1,8 +1,7 @@
 """jaxsync.sweep.multihost: the key-value protocol of a multi-host sweep, in-process.
 
-A fake key-value client (the three calls the protocol uses, with jax.distributed's semantics:
-``key_value_dir_get`` returns [] for an empty prefix, ``blocking_key_value_get`` raises when
-the key does not come) and a toy store stand in for jax.distributed and the engine; the
+A fake key-value client (conftest.FakeKeyValueClient: the three calls the protocol uses, with
+jax.distributed's semantics) and a toy store stand in for jax.distributed and the engine; the
 subprocess tests of test_sweep_engine.py run the real thing with two processes.
 """
 import io
@@ -20,22 +19,6 @@ N, C = 12, 4                   # 3 chunks
 CFG = {"name": "toy"}
 
 
-class FakeClient:
-    def __init__(self):
-        self.kv = {}
-
-    def key_value_set(self, key, value):
-        self.kv[key] = value
-
-    def key_value_dir_get(self, prefix):
-        return sorted((k, v) for k, v in self.kv.items() if k.startswith(prefix))
-
-    def blocking_key_value_get(self, key, timeout_ms):
-        if key not in self.kv:
-            raise RuntimeError(f"DEADLINE_EXCEEDED: {key}")
-        return self.kv[key]
-
-
 class Stop:
     requested = False
 
@@ -46,12 +29,11 @@ def as_process(monkeypatch, k, n=2):
 
 
 @pytest.fixture
-def client(monkeypatch):
-    """The fake store; this test process is process 0 of 2 unless a test says otherwise."""
-    c = FakeClient()
-    monkeypatch.setattr(mh, "kv_client", lambda: c)
+def client(fake_kv, monkeypatch):
+    """The fake store (conftest); this test process is process 0 of 2 unless a test says
+    otherwise."""
     as_process(monkeypatch, 0)
-    return c
+    return fake_kv
 
 
 def toy_rows(g0, g1):

@@ -56,7 +56,6 @@ from jaxsync.build import build
 from jaxsync.cli import main
 from jaxsync.coupling import topology_pattern
 from jaxsync.metrics import Status
-from jaxsync.simulate import simulate
 from jaxsync.sweep import engine as E
 from jaxsync.sweep import spec as S
 from jaxsync.sweep.engine import RESULT_FIELDS, compute_chunk, element_gains, make_chunk_program
@@ -464,7 +463,7 @@ def test_multihost_folder_not_shared_is_diagnosed(tmp_path):
 
 
 @pytest.mark.parametrize("me", [0, 1])
-def test_a_peers_stop_stops_this_process_between_chunks(tmp_path, monkeypatch, me):
+def test_a_peers_stop_stops_this_process_between_chunks(tmp_path, monkeypatch, fake_kv, me):
     """Every process checks between chunks whether another one stopped early: interrupted ->
     it stops with the same exit code and prints the resume command; failed -> that error,
     reported in turn. In-process, as process 0 (which opens the folder and announces the grid)
@@ -474,23 +473,11 @@ def test_a_peers_stop_stops_this_process_between_chunks(tmp_path, monkeypatch, m
     cfg = S.load_sweep_config(SWEEP, [])
     sid = S.sweep_fingerprint(cfg)
     out = tmp_path / "out"
-    kv = {}
+    kv = fake_kv.kv
     if me == 1:                                              # process 0's part, done already
         SweepStore(out, sid, -(-N_REF // SUB_CHUNK), SUB_CHUNK, N_REF).open(
             S.dump_sweep_yaml(cfg), S.config_dict(cfg), {"chunk_size": SUB_CHUNK}).close()
         kv[f"{multihost.KV}/grid"] = json.dumps({"sweep_id": sid, "chunk_size": SUB_CHUNK})
-
-    class Client:
-        def blocking_key_value_get(self, key, ms):
-            return kv[key]
-
-        def key_value_dir_get(self, prefix):
-            return [(k, v) for k, v in kv.items() if k.startswith(prefix)]
-
-        def key_value_set(self, key, value):
-            kv[key] = value
-
-    monkeypatch.setattr(multihost, "kv_client", lambda: Client())
     monkeypatch.setattr(jax, "process_count", lambda: 2)
     monkeypatch.setattr(jax, "process_index", lambda: me)
     peer = 1 - me

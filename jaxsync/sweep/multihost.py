@@ -159,13 +159,14 @@ def peer_stopped() -> tuple[int, int, str] | None:
     client = kv_client()
     if client is None or jax.process_count() <= 1:
         return None
-    me = str(jax.process_index())
-    failed = {k: v for k, v in _dir_get(client, "failed").items() if k != me}
+    me = jax.process_index()
+    failed = {int(k): v for k, v in _dir_get(client, "failed").items()
+              if k.isdigit() and int(k) != me}
     if not failed:
         return None
-    k = min(failed, key=lambda s: int(s) if s.isdigit() else 1 << 30)
-    code_s, _, msg = failed[k].partition("|")
-    return int(k) if k.isdigit() else -1, (int(code_s) if code_s.lstrip("-").isdigit() else 1), msg
+    k = min(failed)
+    code_s, _, msg = failed[k].partition("|")       # written by report_stop: "<code>|<reason>"
+    return k, int(code_s) if code_s.lstrip("-").isdigit() else 1, msg
 
 
 def stopped_error(peer: tuple[int, int, str]):
