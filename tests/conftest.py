@@ -18,13 +18,16 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 class FakeKeyValueClient:
     """The three calls of jax.distributed's key-value client that jaxsync.sweep.multihost uses,
-    with the runtime's semantics: ``key_value_dir_get`` returns [] for an empty prefix,
+    with the runtime's semantics: ``key_value_set`` refuses to overwrite a key (the runtime's
+    default, allow_overwrite=False), ``key_value_dir_get`` returns [] for an empty prefix,
     ``blocking_key_value_get`` raises when the key does not come (here: at once)."""
 
     def __init__(self):
         self.kv = {}
 
-    def key_value_set(self, key, value):
+    def key_value_set(self, key, value, allow_overwrite=False):
+        if key in self.kv and not allow_overwrite:
+            raise RuntimeError(f"ALREADY_EXISTS: {key}")
         self.kv[key] = value
 
     def key_value_dir_get(self, prefix):

@@ -474,15 +474,18 @@ def test_a_peers_stop_stops_this_process_between_chunks(tmp_path, monkeypatch, f
     sid = S.sweep_fingerprint(cfg)
     out = tmp_path / "out"
     kv = fake_kv.kv
+    job = {}                        # what the key-value store holds when this process starts
     if me == 1:                                              # process 0's part, done already
         SweepStore(out, sid, -(-N_REF // SUB_CHUNK), SUB_CHUNK, N_REF).open(
             S.dump_sweep_yaml(cfg), S.config_dict(cfg), {"chunk_size": SUB_CHUNK}).close()
-        kv[f"{multihost.KV}/grid"] = json.dumps({"sweep_id": sid, "chunk_size": SUB_CHUNK})
+        job[f"{multihost.KV}/grid"] = json.dumps({"sweep_id": sid, "chunk_size": SUB_CHUNK})
     monkeypatch.setattr(jax, "process_count", lambda: 2)
     monkeypatch.setattr(jax, "process_index", lambda: me)
     peer = 1 - me
     saved = "this process saved 0/15 runs of its share" if me else "0/36 runs are saved"
     for val, want in (("130|interrupted", 130), ("3|disk full", None)):
+        kv.clear()                  # each run is a new job: a new, empty key-value store
+        kv.update(job)
         kv[f"{multihost.KV}/failed/{peer}"] = val
         err = io.StringIO()
         if want is None:
@@ -495,6 +498,7 @@ def test_a_peers_stop_stops_this_process_between_chunks(tmp_path, monkeypatch, f
                                plot=False, stream=err) == want
             assert re.search(rf"another process was interrupted; {saved}\. Resume with: "
                              r"jaxsync sweep x", err.getvalue()), err.getvalue()
+            assert kv[f"{multihost.KV}/failed/{me}"] == "130|interrupted"
     assert chunk_files(out) == []                            # stopped before its first chunk
     # ... and told the others in turn (process 0 that had announced keeps its grid)
     assert kv[f"{multihost.KV}/failed/{me}"].startswith(f"3|process {peer} stopped: disk full")

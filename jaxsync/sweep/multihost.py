@@ -124,7 +124,7 @@ def attach_worker(store, out_dir: Path, sweep_id: str, chunk_size: int,
             raise StoreError(f"process 0 did not open {out_dir} within {wait_s:g} s "
                              f"({_one_line(exc, 200)})", EXIT_INPUT)
     else:   # no key-value client: process 0's files are the signal
-        grid = _grid_from_files(Path(out_dir), wait_s)
+        grid = _grid_from_files(store, wait_s)
     if "error" in grid:
         raise StoreError(f"process 0 stopped: {grid['error']}", int(grid.get("code", EXIT_INPUT)))
     if grid.get("sweep_id") != sweep_id:
@@ -138,13 +138,13 @@ def attach_worker(store, out_dir: Path, sweep_id: str, chunk_size: int,
     store.open_worker()
 
 
-def _grid_from_files(out_dir: Path, wait_s: float) -> dict:
+def _grid_from_files(store, wait_s: float) -> dict:
     from .store import EXIT_INPUT, StoreError
     deadline = time.monotonic() + wait_s
-    cfg_p, prov_p = out_dir / "config.json", out_dir / "provenance.json"
+    cfg_p, prov_p = store.config_path, store.provenance_path
     while not (cfg_p.exists() and prov_p.exists()):
         if time.monotonic() >= deadline:
-            raise StoreError(f"{out_dir}: process 0 wrote no sweep within {wait_s:g} s (is "
+            raise StoreError(f"{store.out_dir}: process 0 wrote no sweep within {wait_s:g} s (is "
                              f"the output folder shared by every process?)", EXIT_INPUT)
         time.sleep(0.1)
     prov = json.loads(prov_p.read_text())
