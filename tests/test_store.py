@@ -1,7 +1,7 @@
 """jaxsync.sweep.store: atomic chunks, resume, kill -9, corruption, lock, disk full, assembly.
 
-RELIABILITY §4 C1-C13, E4, E6. A toy "compute" (numpy, arrays = f(global index)) stands in for
-the engine; the kill tests run it in a subprocess that loads store.py by path (no jax import).
+Kill/resume, corruption, lock, disk full, assembly (docs/reliability.md). A toy "compute" (numpy, arrays = f(global index)) stands in for
+the engine; the kill tests run it in a subprocess that loads the store package by path (no jax import).
 """
 import errno
 import json
@@ -42,7 +42,7 @@ SID = "sha256:toy-sweep-0001"
 YAML = "name: toy\ngains:\n  mu1: {geomspace: [10, 1.0e+4, 64]}\n"
 CFG = {"name": "toy", "gains": {"mu1": {"geomspace": [10, 1e4, 64]}, "mu2": 100.0}}
 PROV = {"argv": ["jaxsync", "sweep", "toy.yaml"], "seed": 0, "versions": {"numpy": np.__version__}}
-STORE_PY = str(Path(st.__file__).resolve())
+STORE_PY = str(Path(st.__file__).resolve())   # the store package's __init__.py
 
 
 def make(out, cs, n=64, sweep_id=SID):
@@ -102,7 +102,9 @@ def covered_exactly_once(out, n):
 
 RUNNER = TOY_SRC + r'''
 import importlib.util, json, os, resource, sys, time
-spec = importlib.util.spec_from_file_location("_jaxsync_store_under_test", sys.argv[1])
+spec = importlib.util.spec_from_file_location(
+    "_jaxsync_store_under_test", sys.argv[1],
+    submodule_search_locations=[os.path.dirname(sys.argv[1])])
 st = importlib.util.module_from_spec(spec)
 sys.modules[spec.name] = st
 spec.loader.exec_module(st)
@@ -261,7 +263,7 @@ def test_kill9_three_times_then_resume(tmp_path, seed):
 
 
 def test_naive_writer_would_be_caught(tmp_path):
-    """Harness check (RELIABILITY §0 item 8): a chunk truncated in place is not trusted."""
+    """Harness check: a chunk truncated in place is not trusted."""
     out = tmp_path / "out"
     run(out, 8)
     f = out / "chunks" / "chunk_000000008_000000016.npz"
@@ -511,7 +513,7 @@ def test_disk_full_at_chunk_k_then_resume(tmp_path, monkeypatch, where):
             return real(src, dst, *a, **kw)
         monkeypatch.setattr(os, "replace", fake_replace)
     else:
-        real = st._write_npz
+        real = st.chunks._write_npz
 
         def fake_write(fh, payload):
             calls["n"] += 1
@@ -519,7 +521,7 @@ def test_disk_full_at_chunk_k_then_resume(tmp_path, monkeypatch, where):
                 fh.write(b"PK\x03\x04 half a chunk")
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
             return real(fh, payload)
-        monkeypatch.setattr(st, "_write_npz", fake_write)
+        monkeypatch.setattr(st.chunks, "_write_npz", fake_write)
     with pytest.raises(StoreError) as ei:
         run(out, 8)
     e = ei.value
@@ -535,16 +537,16 @@ def test_readonly_mid_run_is_exit_3(tmp_path, monkeypatch):
     out = tmp_path / "out"
     s = make(out, 8).open(YAML, CFG, PROV)
     s.write_chunk(0, toy(np.arange(8)))
-    real = st.tempfile.mkstemp
+    real = st.chunks.tempfile.mkstemp
 
     def ro_mkstemp(*a, **kw):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), kw.get("dir"))
-    monkeypatch.setattr(st.tempfile, "mkstemp", ro_mkstemp)
+    monkeypatch.setattr(st.chunks.tempfile, "mkstemp", ro_mkstemp)
     with pytest.raises(StoreError) as ei:
         s.write_chunk(8, toy(np.arange(8, 16)))
     assert ei.value.exit_code == 3 and "cannot write chunk 1 (runs 8..16)" in str(ei.value)
     assert "Read-only file system" in str(ei.value)
-    monkeypatch.setattr(st.tempfile, "mkstemp", real)
+    monkeypatch.setattr(st.chunks.tempfile, "mkstemp", real)
     s.close()
     assert run(out, 8) == 7
     assert_bitwise(load(out), expected())

@@ -1,234 +1,27 @@
-"""Persistence layer of the sweep engine: atomic chunk files, manifest, lock, resume, assembly.
-
-Pure Python + numpy (xarray is imported lazily, only to assemble ``results.nc``); nothing here
-knows what is computed. RELIABILITY §0 items 7-9, §3 (Storage, Lock, Signals, Exit codes), §4 C.
-
-On-disk layout of an output folder ``out/``::
-
-    out/.jaxsync.lock          fcntl.flock target; content JSON {pid, host, start, sweep_id}
-    out/resolved_config.yaml   the canonical resolved config (written before any chunk)
-    out/config.json            {"format", "sweep_id", "n_total", "config": <config dict>}
-    out/provenance.json        provenance of the current run; earlier runs of the same sweep
-                               (resumes) under "previous_runs" (oldest first)
-    out/manifest.jsonl         append-only, fsynced JSON-per-line log for people (not the truth):
-                               events open / chunk / corrupt / close; a torn last line is ignored
-    out/chunks/chunk_<g0>_<g1>.npz   one file per computed global-index range [g0, g1)
-                               (g0, g1 zero-padded to 9 digits), holding the caller's arrays
-                               (leading length g1 - g0), ``idx`` = arange(g0, g1) (int64) and
-                               ``__meta__`` (uint8 JSON: format, sweep_id, n_total, g0, g1,
-                               names, sha256). Member timestamps are fixed, so a chunk's bytes
-                               depend only on its contents.
-    out/.corrupt/              chunk files that failed verification, moved aside
-    out/.trash-<timestamp>/    an older sweep moved aside by ``open(..., overwrite=True)``
-    out/results.nc             written by ``assemble_netcdf`` (any path may be used)
-
-Truth is the set of *verified* chunk files: a file counts only if it loads, its sha256 (over
-sweep_id, g0, g1 and every array's name, dtype, shape and bytes) matches, its sweep_id,
-n_total, idx and leading lengths are right. Completion is index coverage, not chunk ids, so a
-resume with another chunk size reuses every verified range and gives bitwise-identical results
-(RELIABILITY C7, E4). Writes go to a temp file in the same folder, then flush, fsync,
-``os.replace``, fsync of the folder (§0 item 8).
-
-API::
-
-    StoreError(message, exit_code=3)            .exit_code: 2 input/mismatch, 3 I/O, 75 locked
-    IncompleteSweepError(StoreError)            exit 2; .runs_done .n_total .chunks_done .n_chunks
-    SweepStore(out_dir, sweep_id, n_chunks, chunk_size, n_total)
-        .open(resolved_config_yaml, config_dict, provenance, overwrite=False) -> self
-        .open_readonly() -> self                no lock, writes nothing (aggregation/inspection)
-        .pending() -> list[(g0, g1)]            uncovered ranges, each inside one chunk of the
-                                                current grid (so g1 - g0 <= chunk_size)
-        .write_chunk(g0, arrays) -> (g0, g1)
-        .completed_count() -> int               runs (global indices) covered
-        .completed_chunks() -> int              chunks of the current grid fully covered
-        .load_all() -> dict[str, ndarray]       length n_total; IncompleteSweepError if partial
-        .load_partial() -> (dict, covered_mask)
-        .assemble_netcdf(path, dims, shape, coords, per_gain, attrs, partial=False, var_attrs=None)
-        .update_provenance(extra)               merge keys into provenance.json (final counts)
-        .rescan()                               re-verify the chunk folder
-        .close()                                also a context manager
-    GracefulInterrupt()                         SIGINT/SIGTERM -> .requested, .signum, .exit_code
-    open_results(path) -> xarray.Dataset        read results.nc, original dtypes restored
-    config_diff(old, new) -> list[str]          key-level diff ("changed: a.b: x -> y")
-    read_manifest(path) -> list[dict]           torn last line ignored
-    chunk_digest(sweep_id, g0, g1, arrays) -> str
-
-Not thread-safe; one SweepStore per process and folder. The lock is ``flock``, which the kernel
-releases on kill -9; it is not reliable on NFS.
-"""
+"""Chunk files, manifest, resume: the ``SweepStore`` of one sweep in one output folder."""
 from __future__ import annotations
 
 import bisect
 import datetime as _dt
-import errno
-import fcntl
 import fnmatch
 import hashlib
 import json
-import logging
 import os
-import re
-import signal
 import socket
 import tempfile
-import threading
 import zipfile
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Mapping, Optional
 
 import numpy as np
 
-log = logging.getLogger(__name__)
-
-EXIT_INPUT, EXIT_IO, EXIT_LOCKED = 2, 3, 75
-FORMAT = 1
-
-LOCK_NAME = ".jaxsync.lock"
-CHUNK_DIR = "chunks"
-CORRUPT_DIR = ".corrupt"
-MANIFEST_NAME = "manifest.jsonl"
-CONFIG_NAME = "config.json"
-YAML_NAME = "resolved_config.yaml"
-PROVENANCE_NAME = "provenance.json"
-TMP_PATTERN = "*.tmp*"
-
-_CHUNK_RE = re.compile(r"^chunk_(\d+)_(\d+)\.npz$")
-_META_KEY = "__meta__"
-_IDX_KEY = "idx"
-_RESERVED = {_META_KEY, _IDX_KEY, "computed"}
-_NO_SPACE = {errno.ENOSPC, errno.EFBIG, getattr(errno, "EDQUOT", errno.ENOSPC)}
-_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
-_PROBE_PREFIX = ".jaxsync-probe-"
-
-
-# ------------------------------------------------------------------------------------ errors
-
-class StoreError(Exception):
-    """An error the CLI reports as one line with ``exit_code`` (2 input/mismatch, 3 I/O, 75
-    locked)."""
-
-    def __init__(self, message: str, exit_code: int = EXIT_IO):
-        msg = "; ".join(p.strip() for p in str(message).splitlines() if p.strip())
-        super().__init__(msg)
-        self.exit_code = exit_code
-
-    @property
-    def message(self) -> str:
-        return str(self)
-
-
-class IncompleteSweepError(StoreError):
-    """The sweep is not complete (exit 2). Attributes give the progress."""
-
-    def __init__(self, message: str, runs_done: int, n_total: int, chunks_done: int,
-                 n_chunks: int):
-        super().__init__(message, EXIT_INPUT)
-        self.runs_done, self.n_total = runs_done, n_total
-        self.chunks_done, self.n_chunks = chunks_done, n_chunks
-
-
-class _Corrupt(Exception):
-    pass
-
-
-def _reason(exc: BaseException) -> str:
-    if isinstance(exc, OSError) and exc.strerror:
-        return exc.strerror + (f": {exc.filename}" if exc.filename else "")
-    return str(exc) or type(exc).__name__
-
-
-# ------------------------------------------------------------------------------------ helpers
-
-def _utc_now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def _json_default(o: Any):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, (set, frozenset)):
-        return sorted(o)
-    if isinstance(o, (Path, bytes)):
-        return str(o)
-    return repr(o)
-
-
-def _dumps(obj: Any, indent: Optional[int] = None) -> str:
-    return json.dumps(obj, sort_keys=True, default=_json_default, indent=indent,
-                      allow_nan=True, ensure_ascii=False)
-
-
-def _normalise(obj: Any) -> Any:
-    """What ``obj`` becomes after a JSON round trip (tuples -> lists, numpy -> Python)."""
-    return json.loads(_dumps(obj))
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _unlink_quiet(path) -> None:
-    try:
-        os.unlink(path)
-    except OSError:
-        pass
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Temp file in the same folder, flush, fsync, os.replace, fsync the folder. On OSError the
-    temp file is removed and the error re-raised; an existing ``path`` is untouched."""
-    path = Path(path)
-    tmp = None
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        tmp = None
-        _fsync_dir(path.parent)
-    finally:
-        if tmp is not None:
-            _unlink_quiet(tmp)
-
-
-def _flatten(d: Any, prefix: str = "") -> dict:
-    if isinstance(d, dict):
-        out = {}
-        if not d and prefix:
-            out[prefix] = {}
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
-        return out
-    return {prefix: d}
-
-
-def _fmt(v: Any) -> str:
-    return json.dumps(v, default=_json_default, ensure_ascii=False)
-
-
-def config_diff(old: Mapping, new: Mapping) -> list[str]:
-    """Key-level diff of two nested config dicts (dotted paths, lists compared whole), e.g.
-    ``changed: gains.mu1.geomspace: [10, 10000.0, 64] -> [10, 10000.0, 32]``; also ``added:`` and
-    ``removed:``. Values are compared after a JSON round trip, by their JSON text."""
-    fo, fn = _flatten(_normalise(old)), _flatten(_normalise(new))
-    lines = []
-    for k in sorted(set(fo) | set(fn)):
-        if k in fo and k in fn:
-            if _fmt(fo[k]) != _fmt(fn[k]):
-                lines.append(f"changed: {k}: {_fmt(fo[k])} -> {_fmt(fn[k])}")
-        elif k in fo:
-            lines.append(f"removed: {k}: {_fmt(fo[k])}")
-        else:
-            lines.append(f"added: {k}: {_fmt(fn[k])}")
-    return lines
+from ._base import (CHUNK_DIR, CONFIG_NAME, CORRUPT_DIR, EXIT_INPUT, EXIT_IO, FORMAT, LOCK_NAME,
+                    MANIFEST_NAME, PROVENANCE_NAME, TMP_PATTERN, YAML_NAME, IncompleteSweepError,
+                    StoreError, _CHUNK_RE, _Corrupt, _IDX_KEY, _META_KEY, _NO_SPACE, _PROBE_PREFIX,
+                    _RESERVED, _ZIP_TIME, _atomic_write_bytes, _dumps, _fsync_dir, _reason,
+                    _unlink_quiet, _utc_now, config_diff, log)
+from .lock import _LockMixin
+from .netcdf import _NetcdfMixin
 
 
 def chunk_digest(sweep_id: str, g0: int, g1: int, arrays: Mapping[str, np.ndarray]) -> str:
@@ -280,9 +73,22 @@ def _write_npz(fh, payload: Mapping[str, np.ndarray]) -> None:
                 np.lib.format.write_array(member, np.asarray(arr), allow_pickle=False)
 
 
+def _fill_missing(a: np.ndarray) -> None:
+    k = a.dtype.kind
+    if k in "fc":
+        a.fill(np.nan)
+    elif k == "i":
+        a.fill(np.iinfo(a.dtype).min)
+    elif k == "u":
+        a.fill(np.iinfo(a.dtype).max)
+    else:
+        a.fill(0)
+
+
+
 # ------------------------------------------------------------------------------------ store
 
-class SweepStore:
+class SweepStore(_LockMixin, _NetcdfMixin):
     """Chunk files of one sweep in one output folder. See the module docstring for the layout.
 
     ``n_chunks`` must equal ceil(n_total / chunk_size) (the current chunk grid); chunk files
@@ -463,54 +269,6 @@ class SweepStore:
         except OSError as exc:
             raise StoreError(f"output folder {out} is not writable: {_reason(exc)}",
                              EXIT_IO) from exc
-
-    def _acquire_lock(self) -> None:
-        try:
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0),
-                         0o644)
-        except OSError as exc:
-            raise StoreError(f"cannot create lock file {self.lock_path}: {_reason(exc)}",
-                             EXIT_IO) from exc
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            try:
-                raw = os.pread(fd, 4096, 0)
-            except OSError:
-                raw = b""
-            os.close(fd)
-            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise StoreError(f"cannot lock {self.lock_path}: {_reason(exc)}",
-                                 EXIT_IO) from exc
-            try:
-                holder = json.loads(raw.decode())
-            except ValueError:
-                holder = {}
-            raise StoreError(
-                f"output folder {self.out_dir} is locked by pid {holder.get('pid', '?')} on "
-                f"host {holder.get('host', '?')} since {holder.get('start', '?')} (another "
-                f"jaxsync run is using it); wait for it to finish or choose another folder",
-                EXIT_LOCKED) from None
-        try:
-            info = _dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                           "start": _utc_now(), "sweep_id": self.sweep_id}) + "\n"
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, info.encode(), 0)
-            os.fsync(fd)
-        except OSError as exc:
-            os.close(fd)
-            raise StoreError(f"cannot write lock file {self.lock_path}: {_reason(exc)}",
-                             EXIT_IO) from exc
-        self._lock_fd = fd
-
-    def _release_lock(self) -> None:
-        fd, self._lock_fd = self._lock_fd, None
-        if fd is not None:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_UN)
-            except OSError:
-                pass
-            os.close(fd)
 
     def _sweep_entries(self) -> list[Path]:
         """Everything in the folder that belongs to a sweep (all but lock, probes, trash)."""
@@ -939,241 +697,3 @@ class SweepStore:
         unsigned, False for bool): always use ``covered``."""
         self._require_open()
         return self._load_flat()
-
-    # ---------------------------------------------------------------------------- netCDF
-
-    def assemble_netcdf(self, path, dims: list[str], shape: tuple, coords: Mapping,
-                        per_gain: Mapping[str, np.ndarray], attrs: Mapping,
-                        partial: bool = False,
-                        var_attrs: Optional[Mapping[str, Mapping]] = None) -> Path:
-        """Write results.nc (netCDF3, scipy engine) atomically; byte-identical when repeated.
-
-        Per-run arrays (flat, n_total) become variables on ``dims`` with ``shape`` (axes...,
-        ic), trailing dims named ``<name>_d1``...; ``per_gain`` arrays have ``shape[:-1]``.
-        ``coords``: name -> values (a 1-D coordinate on the dim of that name) or
-        (dims, values[, attrs]). dtypes netCDF3 lacks are stored wider/narrower (bool -> int8,
-        uint8 -> int16, uint16/uint32/uint64/int64 -> int32 or float64) with attr
-        ``original_dtype``; ``open_results`` restores them. Non-string attrs (dict, list,
-        None) are JSON-encoded (sorted keys); bools become 0/1.
-
-        Incomplete sweep: IncompleteSweepError unless ``partial``; then missing cells are NaN
-        (floats) or ``_FillValue`` = dtype minimum (ints), a ``computed`` (int8) variable marks
-        the computed cells, and attrs get ``complete = 0`` and ``incomplete = "k/N chunks
-        (r/R runs)"``. Missing cells are never zeros.
-        """
-        self._require_open()
-        import xarray as xr
-
-        dims, shape = list(dims), tuple(int(s) for s in shape)
-        if len(dims) != len(shape) or int(np.prod(shape)) != self.n_total:
-            raise ValueError(f"assemble_netcdf: dims {dims} / shape {shape} do not describe "
-                             f"{self.n_total} runs")
-        complete = self.complete
-        if not complete and not partial:
-            raise self._incomplete("assemble")
-        flat, covered = self._load_flat()
-        var_attrs = dict(var_attrs or {})
-        missing = None if complete else ~covered.reshape(shape)
-        data_vars: dict[str, Any] = {}
-        for name, a in flat.items():
-            a = a.reshape(shape + a.shape[1:])
-            vdims = tuple(dims) + tuple(f"{name}_d{i}" for i in range(1, a.ndim - len(shape) + 1))
-            data, at, enc = _nc3_encode(name, a, missing)
-            at.update(_nc3_attrs(var_attrs.get(name, {})))
-            data_vars[name] = xr.Variable(vdims, data, at, encoding=enc)
-        for name, a in per_gain.items():
-            if name in data_vars:
-                raise ValueError(f"assemble_netcdf: {name} is both per-run and per-gain")
-            a = np.asarray(a)
-            if a.shape[:len(shape) - 1] != shape[:-1]:
-                raise ValueError(f"assemble_netcdf: per-gain {name} has shape {a.shape}, "
-                                 f"expected {shape[:-1]}")
-            vdims = tuple(dims[:-1]) + tuple(f"{name}_d{i}"
-                                             for i in range(1, a.ndim - len(shape) + 2))
-            data, at, enc = _nc3_encode(name, a, None)
-            at.update(_nc3_attrs(var_attrs.get(name, {})))
-            data_vars[name] = xr.Variable(vdims, data, at, encoding=enc)
-        if not complete:
-            if "computed" in data_vars:
-                raise ValueError("assemble_netcdf: 'computed' is reserved")
-            data_vars["computed"] = xr.Variable(
-                tuple(dims), covered.reshape(shape).astype(np.int8),
-                {"long_name": "1 where the run was computed, 0 where it is missing"})
-        cvars = {}
-        for name, spec in coords.items():
-            if isinstance(spec, tuple):
-                cdims, values = spec[0], spec[1]
-                cat = dict(spec[2]) if len(spec) > 2 else {}
-                cdims = (cdims,) if isinstance(cdims, str) else tuple(cdims)
-            else:
-                if name not in dims:
-                    raise ValueError(f"assemble_netcdf: coordinate {name} needs (dims, values)")
-                cdims, values, cat = (name,), spec, {}
-            data, at, enc = _nc3_encode(name, np.asarray(values), None)
-            at.update(_nc3_attrs(cat))
-            cvars[name] = xr.Variable(cdims, data, at, encoding=enc)
-        ds_attrs = _nc3_attrs(attrs)
-        done = self.completed_count()
-        ds_attrs.update({"complete": int(complete), "n_runs": self.n_total, "runs_done": done})
-        if not complete:
-            ds_attrs["incomplete"] = (f"{self.completed_chunks()}/{self.n_chunks} chunks "
-                                      f"({done}/{self.n_total} runs)")
-        else:
-            ds_attrs.pop("incomplete", None)
-        ds = xr.Dataset(data_vars, coords=cvars, attrs=ds_attrs)
-        data = bytes(ds.to_netcdf(engine="scipy"))
-        path = Path(path)
-        try:
-            _atomic_write_bytes(path, data)
-        except OSError as exc:
-            if exc.errno in _NO_SPACE:
-                raise StoreError(f"no space left writing {path}: {_reason(exc)}",
-                                 EXIT_IO) from exc
-            raise StoreError(f"cannot write {path}: {_reason(exc)}", EXIT_IO) from exc
-        return path
-
-
-# ------------------------------------------------------------------------------------ netCDF3
-
-def _fill_missing(a: np.ndarray) -> None:
-    k = a.dtype.kind
-    if k in "fc":
-        a.fill(np.nan)
-    elif k == "i":
-        a.fill(np.iinfo(a.dtype).min)
-    elif k == "u":
-        a.fill(np.iinfo(a.dtype).max)
-    else:
-        a.fill(0)
-
-
-def _nc3_encode(name: str, a: np.ndarray, missing: Optional[np.ndarray]):
-    """(data, attrs, encoding) of an array in a netCDF3-representable dtype."""
-    a = np.asarray(a)
-    dt, attrs, enc = a.dtype, {}, {}
-    if dt == np.bool_:
-        data = a.astype(np.int8)
-    elif dt.kind in "iu":
-        if dt in (np.int8, np.int16, np.int32):
-            data = a
-        elif dt == np.uint8:
-            data = a.astype(np.int16)
-        elif dt == np.uint16:
-            data = a.astype(np.int32)
-        else:
-            lo, hi = np.iinfo(np.int32).min + 1, np.iinfo(np.int32).max
-            if a.size == 0 or (int(a.min()) >= lo and int(a.max()) <= hi):
-                data = a.astype(np.int32)
-            elif int(np.abs(a.astype(np.float64)).max()) < 2 ** 53:
-                data = a.astype(np.float64)
-            else:
-                raise ValueError(f"{name}: integer values beyond 2**53 do not fit netCDF3")
-    elif dt.kind == "f":
-        data = a.astype(np.float32) if dt.itemsize < 4 else (
-            a.astype(np.float64) if dt.itemsize > 8 else a)
-    else:
-        raise ValueError(f"{name}: dtype {dt} is not supported in results.nc")
-    if data.dtype != dt:
-        attrs["original_dtype"] = dt.name
-    if missing is not None:
-        data = np.array(data, copy=True)
-        m = missing.reshape(missing.shape + (1,) * (data.ndim - missing.ndim))
-        m = np.broadcast_to(m, data.shape)
-        if data.dtype.kind == "f":
-            data[m] = np.nan
-        else:
-            fv = np.iinfo(data.dtype).min
-            data[m] = fv
-            enc["_FillValue"] = data.dtype.type(fv)
-    return data, attrs, enc
-
-
-def _nc3_attrs(attrs: Mapping) -> dict:
-    out = {}
-    for k, v in attrs.items():
-        if isinstance(v, np.ndarray) and v.ndim == 0:
-            v = v.item()
-        elif isinstance(v, np.generic):
-            v = v.item()
-        if isinstance(v, str):
-            out[str(k)] = v
-        elif isinstance(v, bool):
-            out[str(k)] = int(v)
-        elif isinstance(v, (int, float)):
-            out[str(k)] = v
-        else:
-            out[str(k)] = _dumps(v)
-    return out
-
-
-def open_results(path):
-    """Read a results.nc into memory (xarray Dataset, file closed) and restore the original
-    dtypes recorded in ``original_dtype`` where no cell is missing."""
-    import xarray as xr
-    with xr.open_dataset(path, engine="scipy") as ds:
-        ds = ds.load()
-    for name in list(ds.variables):
-        v = ds[name].variable
-        od = v.attrs.get("original_dtype")
-        if od is None:
-            continue
-        od = np.dtype(od)
-        if v.dtype.kind == "f" and od.kind != "f" and np.isnan(v.values).any():
-            continue
-        nv = v.astype(od)
-        nv.attrs = {k: x for k, x in v.attrs.items() if k != "original_dtype"}
-        if name in ds.coords:
-            ds = ds.assign_coords({name: nv})
-        else:
-            ds[name] = nv
-    return ds
-
-
-# ------------------------------------------------------------------------------------ signals
-
-class GracefulInterrupt:
-    """Context manager: SIGINT/SIGTERM set ``.requested`` (and ``.signum``, the first signal)
-    instead of killing the process; the engine checks the flag between chunks and exits with
-    ``.exit_code`` (130 SIGINT, 143 SIGTERM). A second signal stops at once (KeyboardInterrupt
-    for SIGINT, SystemExit(128 + signum) otherwise) if ``force_on_second``. The previous
-    handlers are restored on exit. Outside the main thread it installs nothing."""
-
-    def __init__(self, signals=(signal.SIGINT, signal.SIGTERM), force_on_second: bool = True):
-        self.signals = tuple(signals)
-        self.force_on_second = force_on_second
-        self.requested = False
-        self.signum: Optional[int] = None
-        self._previous: dict = {}
-
-    @property
-    def exit_code(self) -> int:
-        return 128 + self.signum if self.requested else 0
-
-    def _handler(self, signum, frame):
-        if self.requested and self.force_on_second:
-            self._restore()
-            if signum == signal.SIGINT:
-                raise KeyboardInterrupt
-            raise SystemExit(128 + signum)
-        if not self.requested:
-            self.requested, self.signum = True, signum
-            log.warning("received %s: stopping after the current chunk (send it again to stop "
-                        "at once)", signal.Signals(signum).name)
-
-    def __enter__(self):
-        if threading.current_thread() is not threading.main_thread():
-            log.warning("GracefulInterrupt: not in the main thread; no handlers installed")
-            return self
-        for s in self.signals:
-            self._previous[s] = signal.getsignal(s)
-            signal.signal(s, self._handler)
-        return self
-
-    def _restore(self):
-        prev, self._previous = self._previous, {}
-        for s, h in prev.items():
-            signal.signal(s, h if h is not None else signal.SIG_DFL)
-
-    def __exit__(self, *exc):
-        self._restore()
-        return False
