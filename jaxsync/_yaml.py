@@ -25,6 +25,7 @@ with the path and, where known, line and column.
 from __future__ import annotations
 
 import os
+import stat
 import re
 from typing import Any, Optional
 
@@ -303,6 +304,15 @@ def load_file(path, *, require_mapping: bool = True) -> Any:
         raise YAMLInputError("no such file", src)
     if os.path.isdir(src):
         raise YAMLInputError("is a directory, not a YAML file", src)
+    try:
+        mode = os.stat(src).st_mode      # stat, never open: opening a FIFO blocks
+    except OSError:
+        mode = None                      # a broken link: open() below says so
+    if mode is not None and not stat.S_ISREG(mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a character device"
+                if stat.S_ISCHR(mode) else "a block device" if stat.S_ISBLK(mode) else "a socket"
+                if stat.S_ISSOCK(mode) else "not a regular file")
+        raise YAMLInputError(f"is {kind}, not a YAML file", src)
     try:
         with open(src, "rb") as fh:
             raw = fh.read(MAX_BYTES + 1)

@@ -13,7 +13,8 @@ Robustness: once the config is valid, nothing the numbers do makes this command 
 infeasible requirement (e.g. mu1 below mu1*, no eta0 > 0 left) is reported as "infeasible"
 (None in the JSON, which is written with ``allow_nan=False``), and a failing step is reported
 as an error value with the rest of the report still produced. Non-finite ``eta0`` is bad input
-(exit 2); eta0 <= 0 is reported as a violated condition (23).
+(exit 2); eta0 <= 0 is reported as a violated condition (23) by :func:`bounds_for_config`, while
+the command line refuses it (`--eta0` must be a finite number > 0, exit 2).
 """
 from __future__ import annotations
 
@@ -80,19 +81,26 @@ def _json_safe(obj):
 
 
 def _atomic_write_text(path: Path, text: str):
+    """Temp file beside ``path``, fsync, rename. An OSError names ``path`` (the user's), not
+    the temp file."""
     path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+        if path.parent and not path.parent.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        finally:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
 
 
 def _v(x, fmt="{:.4g}", none=INFEASIBLE, unit=""):

@@ -1,23 +1,127 @@
-"""Command line: `jaxsync run|bounds ...`. Argument parsing, precision, exit codes; no maths.
+"""Command line: `jaxsync run|bounds|sweep|radius|plot ...`. Argument parsing, precision, exit
+codes; no maths.
 
-Exit codes (RELIABILITY §3): 0 ok; 1 internal bug (traceback); 2 bad input (one line, no
-traceback unless --debug); 3 I/O error (unwritable output, disk full).
+Exit codes (docs/reliability.md): 0 ok; 1 internal bug (traceback); 2 bad input (one line, no
+traceback unless --debug); 3 I/O error (unwritable output, disk full); 75 output folder locked;
+130/143 interrupted by SIGINT/SIGTERM (one line; for a sweep, the resume command).
+
+Every option is checked by its argparse type (finite numbers in range, integers in range) and
+every error is one line: long values are shortened, with their length, by ``_one_line``.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import re
+import shlex
 import sys
 import time
 from pathlib import Path
 
 EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_IO = 0, 1, 2, 3
 
+#: largest --chunk-size (the sweep file's engine.chunk_size has the same bound).
+MAX_CHUNK_SIZE = 2**24
+#: largest --devices: CPU host devices XLA is asked to create (one per core is the default).
+MAX_DEVICES = 1024
+#: largest --max-iter of a radius study (each bisection step halves log(hi/lo)).
+MAX_BISECT_ITER = 1000
+#: largest --eta0 (its square enters mu2* (44); far above any feasible eta0 < M_m mu1 / 2).
+MAX_ETA0 = 1e100
+#: largest radius limit (error-space units); larger radii only overflow the initial state.
+MAX_RADIUS = 1e100
+#: largest --init-timeout / --shared-grace [s] (one day).
+MAX_WAIT_S = 86400
+#: longest run of non-blank characters an error line shows unshortened.
+MAX_TOKEN_CHARS = 120
+#: longest error line (after shortening tokens) before the rest is cut.
+MAX_LINE_CHARS = 2000
+
 
 class CliError(Exception):
     def __init__(self, message, code=EXIT_INPUT):
         super().__init__(message)
         self.code = code
+
+
+def _one_line(msg) -> str:
+    """``msg`` on one line; every run of more than MAX_TOKEN_CHARS non-blank characters (a
+    200 000-character name, a 100 000-digit number) is shortened to its head and tail with its
+    length, and the line to MAX_LINE_CHARS."""
+    text = " ".join(str(msg).split())
+
+    def cut(m):
+        t = m.group(0)
+        return f"{t[:60]}...{t[-20:]} [{len(t)} characters]"
+    text = re.sub(r"\S{%d,}" % (MAX_TOKEN_CHARS + 1), cut, text)
+    if len(text) > MAX_LINE_CHARS:
+        text = text[:MAX_LINE_CHARS - 40] + f"... [{len(text)} characters]"
+    return text
+
+
+def _shown(s: str) -> str:
+    return repr(s) if len(s) <= 40 else f"{s[:30]!r}... [{len(s)} characters]"
+
+
+def _int_opt(lo: int, hi: int):
+    """argparse type: an integer in [lo, hi] (decimal digits only: no 1e3, no 0x10)."""
+    def integer(s: str) -> int:
+        t = s.strip()
+        if not re.fullmatch(r"[+-]?[0-9]{1,19}", t):
+            raise argparse.ArgumentTypeError(f"expected an integer in {lo}..{hi}, got {_shown(s)}")
+        v = int(t)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be in {lo}..{hi}, got {v}")
+        return v
+    return integer
+
+
+def _float_opt(lo: float, hi: float, lo_open: bool = True, hi_open: bool = False):
+    """argparse type: a finite number in (lo, hi] (or [lo, hi], (lo, hi), per the flags)."""
+    def number(s: str) -> float:
+        t = s.strip()
+        try:
+            if len(t) > 64:
+                raise ValueError
+            v = float(t)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {_shown(s)}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {_shown(s)}")
+        if (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi):
+            raise argparse.ArgumentTypeError(
+                f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}, "
+                f"got {v:g}")
+        return v
+    return number
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block): ``jaxsync: error: ...``, exit 2."""
+
+    def error(self, message):
+        self.exit(EXIT_INPUT, f"jaxsync: error: {_one_line(message)} (see jaxsync "
+                              f"{self.prog.split(' ', 1)[1] + ' ' if ' ' in self.prog else ''}"
+                              f"--help)\n")
+
+
+def _check_regular_file(path: str, what: str) -> None:
+    """Exit 2 unless ``path`` is a regular file (checked with stat, never opened: a FIFO would
+    block the open, a device or folder is not a config)."""
+    import stat
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise CliError(f"{what} {path}: no such file") from None
+    except OSError as exc:
+        raise CliError(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO (named pipe)"
+                if stat.S_ISFIFO(st.st_mode) else "a character device" if stat.S_ISCHR(st.st_mode)
+                else "a block device" if stat.S_ISBLK(st.st_mode) else "a socket"
+                if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise CliError(f"{what} {path}: is {kind}, not a regular file")
 
 
 def _setup_jax():
@@ -46,8 +150,36 @@ def _probe_writable(out: Path):
         raise CliError(f"cannot write to output folder {out}: {exc.strerror or exc}", EXIT_IO)
 
 
+def _probe_writable_file(path: Path, what: str) -> None:
+    """Pre-flight for an output file: its folder takes a new file (probe created and removed);
+    exit 3 naming ``path`` otherwise, before any computation."""
+    path = Path(path)
+    if path.is_dir():
+        raise CliError(f"cannot write {what} {path}: is a directory", EXIT_IO)
+    probe = path.parent / f".{path.name[:100]}.probe-{os.getpid()}"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)   # as the writer will
+        with open(probe, "xb") as fh:
+            fh.write(b"ok")
+        probe.unlink()
+    except OSError as exc:
+        raise CliError(f"cannot write {what} {path}: {exc.strerror or exc}", EXIT_IO) from None
+
+
+def _num(v, fmt: str) -> str:
+    """A summary number for the terminal: ``fmt`` when finite, else what it is (inf, nan, n/a);
+    the summary stores inf as the string "inf" and NaN as null."""
+    if isinstance(v, bool) or v is None:
+        return "n/a" if v is None else str(v)
+    if isinstance(v, str):
+        return v
+    x = float(v)
+    return format(x, fmt) if math.isfinite(x) else str(x)
+
+
 def cmd_run(args) -> int:
     from .config import dump_yaml, load_run_config
+    _check_regular_file(args.config, "config")
     cfg = load_run_config(args.config, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / cfg.name
     if (out / "summary.json").exists() and not args.overwrite:
@@ -60,10 +192,11 @@ def cmd_run(args) -> int:
     integ = s["integration"]
     print(f"{cfg.name}: {s['verdict']}  (status {s['status']})")
     for k, v in s["errors"].items():
-        print(f"  {k}: final {v['final']:.3e} rad, peak {v['peak']:.3e} rad")
-    print(f"  decay rate of ||s_c||: {s['decay_rate_s_c']} 1/s;  peak torque: "
-          + ", ".join(f"{k} {v:.3g} N m" for k, v in s["peak_torque"].items()))
-    print(f"  RK4: dt {integ['dt']:g} s x {integ['substeps']} substeps, h*rho = {integ['h_rho']:.3g}"
+        print(f"  {k}: final {_num(v['final'], '.3e')} rad, peak {_num(v['peak'], '.3e')} rad")
+    print(f"  decay rate of ||s_c||: {_num(s['decay_rate_s_c'], '.4g')} 1/s;  peak torque: "
+          + ", ".join(f"{k} {_num(v, '.3g')} N m" for k, v in s["peak_torque"].items()))
+    print(f"  RK4: dt {integ['dt']:g} s x {integ['substeps']} substeps, h*rho = "
+          f"{_num(integ['h_rho'], '.3g')}"
           + ("" if integ["step_ok"] else f"  WARNING: {integ['warning']}"))
     print(f"  wrote {out}/ (resolved_config.yaml, trajectory.npz, summary.json, figure.png/pdf)")
     return EXIT_OK
@@ -71,7 +204,10 @@ def cmd_run(args) -> int:
 
 def cmd_bounds(args) -> int:
     from .config import load_run_config
+    _check_regular_file(args.config, "config")
     cfg = load_run_config(args.config, args.overrides)
+    if args.json:
+        _probe_writable_file(Path(args.json), "--json")
     _setup_jax()
     from .bounds_cli import bounds_for_config
     return bounds_for_config(cfg, variant=args.variant, json_path=args.json, eta0=args.eta0)
@@ -147,16 +283,37 @@ def _check_distributed_args(args) -> bool:
     return bool(args.distributed or args.coordinator)
 
 
+def _early_signal_check() -> None:
+    """A signal received during the start-up (the handler only records it): stop now."""
+    from .sweep.store import signals
+    if signals.received() is not None:
+        raise _Interrupted(signals.received())
+
+
+class _Interrupted(Exception):
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
 def cmd_sweep(args) -> int:
-    from .sweep.spec import load_sweep_config
+    from .sweep import spec as S
     distributed = _check_distributed_args(args)
-    cfg = load_sweep_config(args.sweep, args.overrides)
+    _check_regular_file(args.sweep, "sweep file")
+    cfg = S.load_sweep_config(args.sweep, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / cfg.name
+    args._folder = out          # an interruption from here on names it if it exists
+    # The size guard first, from the sweep file alone (Python ints, before jax is imported);
+    # the engine checks again with the substep count it chooses.
+    S.check_size(cfg, allow_large=args.allow_large, max_points=args.max_points, out_dir=out)
+    _early_signal_check()
     _probe_writable(out)
+    _early_signal_check()
     if args.devices:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
     _default_cpu_devices()
     _setup_jax()
+    _early_signal_check()
     if distributed:
         _init_distributed(args)
     from .sweep.engine import run_sweep
@@ -170,15 +327,40 @@ def cmd_sweep(args) -> int:
         raise CliError(str(exc), exc.exit_code)
 
 
+def check_radius_size(cfg, allow_large: bool, max_points: int) -> int:
+    """The radius study's size guard (gain points x directions, from Python ints, before jax):
+    ConfigError (exit 2) above ``max_points`` unless ``allow_large``. Returns the count."""
+    from .config import ConfigError
+    from .sweep import spec as S
+    n = S.n_gain_points(cfg) * int(cfg.initial.count)
+    if n > max_points and not allow_large:
+        raise ConfigError(f"radius study has {n} elements ({S.n_gain_points(cfg)} gain points x "
+                          f"{cfg.initial.count} directions (initial.count)): more than "
+                          f"--max-points {max_points}; pass --allow-large (or raise --max-points) "
+                          f"to run it anyway", key="axes")
+    return n
+
+
 def cmd_radius(args) -> int:
     from .sweep.spec import load_sweep_config
+    if args.r_min is not None and args.r_max is not None and not args.r_min < args.r_max:
+        raise CliError(f"--r-min {args.r_min:g} must be below --r-max {args.r_max:g}")
+    _check_regular_file(args.sweep, "sweep file")
     cfg = load_sweep_config(args.sweep, args.overrides)
+    check_radius_size(cfg, args.allow_large, args.max_points)
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.name}_radius"
+    args._folder = out
+    _early_signal_check()
     _probe_writable(out)
     if args.devices:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
     _default_cpu_devices()
     _setup_jax()
+    _early_signal_check()
+    # A radius study is not resumable and has no chunk boundary the CLI sees: from here on a
+    # signal stops it at once.
+    from .sweep.store import signals
+    signals.set_graceful(False)
     from .sweep.radius import run_radius
     return run_radius(cfg, out, r_min=args.r_min, r_max=args.r_max, rtol=args.rtol,
                       max_iter=args.max_iter, chunk_size=args.chunk_size,
@@ -186,20 +368,32 @@ def cmd_radius(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot_run_dir
     run_dir = Path(args.run_dir)
-    if not (run_dir / "results.nc").is_file():
+    nc = run_dir / "results.nc"
+    if not run_dir.is_dir():
+        raise CliError(f"{run_dir}: no such folder (give the output folder of a sweep)")
+    if not os.path.lexists(nc):
         raise CliError(f"{run_dir} holds no results.nc (run or finish the sweep first)")
+    _check_regular_file(str(nc), "results file")
+    from .plots import ResultsFileError, plot_run_dir
     opts = {}
     if args.color:
-        opts["color"] = args.color
-    for pth in plot_run_dir(run_dir, **opts):
+        opts["colors"] = [args.color]
+    try:
+        paths = plot_run_dir(run_dir, **opts)
+    except ResultsFileError as exc:
+        raise CliError(str(exc)) from None
+    for pth in paths:
         print(f"jaxsync plot: wrote {pth}")
     return EXIT_OK
 
 
 def make_parser():
-    ap = argparse.ArgumentParser(prog="jaxsync", description=__doc__.splitlines()[0])
+    chunk = _int_opt(1, MAX_CHUNK_SIZE)
+    devices = _int_opt(1, MAX_DEVICES)
+    points = _int_opt(1, 2**62)
+    radius = _float_opt(0.0, MAX_RADIUS)
+    ap = _Parser(prog="jaxsync", description=__doc__.splitlines()[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks for bad input")
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="simulate one configuration and write trajectory, summary, figure")
@@ -213,7 +407,8 @@ def make_parser():
     b.add_argument("config")
     b.add_argument("overrides", nargs="*")
     b.add_argument("--variant", choices=("printed", "corrected", "sign_safe"), default="printed")
-    b.add_argument("--eta0", type=float, default=0.02, help="fixed eta0 for the printed mu2* (default 0.02)")
+    b.add_argument("--eta0", type=_float_opt(0.0, MAX_ETA0), default=0.02,
+                   help="fixed eta0 > 0 (condition (23)) for the printed mu2* (default 0.02)")
     b.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     b.set_defaults(func=cmd_bounds)
     s = sub.add_parser("sweep", help="run or resume a sweep of gain sets x initial conditions")
@@ -222,32 +417,42 @@ def make_parser():
     s.add_argument("-o", "--out", help="output folder (default runs/<name>); rerun to resume")
     s.add_argument("--overwrite", action="store_true", help="move a different sweep in the folder aside")
     s.add_argument("--allow-large", action="store_true", help="run a sweep above --max-points")
-    s.add_argument("--max-points", type=int, default=2_000_000)
-    s.add_argument("--chunk-size", type=int, default=None, help="runs per chunk (not result-affecting)")
-    s.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
+    s.add_argument("--max-points", type=points, default=2_000_000)
+    s.add_argument("--chunk-size", type=chunk, default=None,
+                   help="runs per chunk (not result-affecting)")
+    s.add_argument("--devices", type=devices, default=None,
+                   help="CPU host devices (default: one per core)")
     s.add_argument("--distributed", action="store_true",
                    help="multi-host: jax.distributed.initialize() (cluster auto-detected unless "
                         "--coordinator/--num-processes/--process-id are given); every process "
                         "runs the same command on the same (shared) output folder")
     s.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="multi-host coordinator address (process 0's host); implies --distributed")
-    s.add_argument("--num-processes", type=int, default=None, help="multi-host process count")
-    s.add_argument("--process-id", type=int, default=None, help="this process's index")
-    s.add_argument("--init-timeout", type=int, default=300, help=argparse.SUPPRESS)
+    s.add_argument("--num-processes", type=_int_opt(1, 65536), default=None,
+                   help="multi-host process count")
+    s.add_argument("--process-id", type=_int_opt(0, 65535), default=None,
+                   help="this process's index")
+    s.add_argument("--init-timeout", type=_int_opt(1, MAX_WAIT_S), default=300,
+                   help=argparse.SUPPRESS)
     # how long process 0 waits for the chunk files of workers that say they are done (tests)
-    s.add_argument("--shared-grace", type=float, default=None, help=argparse.SUPPRESS)
+    s.add_argument("--shared-grace", type=_float_opt(0.0, MAX_WAIT_S, lo_open=False),
+                   default=None, help=argparse.SUPPRESS)
     s.add_argument("--no-plot", action="store_true")
     s.set_defaults(func=cmd_sweep)
     rd = sub.add_parser("radius", help="critical radius per direction by geometric bisection")
     rd.add_argument("sweep")
     rd.add_argument("overrides", nargs="*")
     rd.add_argument("-o", "--out", help="output folder (default runs/<name>_radius)")
-    rd.add_argument("--r-min", type=float, default=None)
-    rd.add_argument("--r-max", type=float, default=None)
-    rd.add_argument("--rtol", type=float, default=None)
-    rd.add_argument("--max-iter", type=int, default=None)
-    rd.add_argument("--chunk-size", type=int, default=None)
-    rd.add_argument("--devices", type=int, default=None)
+    rd.add_argument("--r-min", type=radius, default=None)
+    rd.add_argument("--r-max", type=radius, default=None)
+    rd.add_argument("--rtol", type=_float_opt(0.0, 1.0, hi_open=True), default=None)
+    rd.add_argument("--max-iter", type=_int_opt(1, MAX_BISECT_ITER), default=None)
+    rd.add_argument("--chunk-size", type=chunk, default=None)
+    rd.add_argument("--devices", type=devices, default=None)
+    rd.add_argument("--allow-large", action="store_true",
+                    help="run a study above --max-points elements")
+    rd.add_argument("--max-points", type=points, default=2_000_000,
+                    help="most elements (gain points x directions) without --allow-large")
     rd.add_argument("--no-plot", action="store_true")
     rd.set_defaults(func=cmd_radius)
     pl = sub.add_parser("plot", help="redraw the figures of a finished sweep from results.nc")
@@ -258,34 +463,86 @@ def make_parser():
     return ap
 
 
+def _interrupted(args, signum: int) -> int:
+    """One line for an interruption; for a sweep whose folder exists, the resume command."""
+    import signal as _signal
+    code = 128 + signum
+    name = _signal.Signals(signum).name
+    folder = getattr(args, "_folder", None)
+    cmd = getattr(args, "command", None)
+    again = "jaxsync " + shlex.join([str(cmd)] + list(getattr(args, "raw_argv", [])))
+    if cmd == "sweep" and folder is not None and Path(folder).is_dir():
+        line = (f"jaxsync sweep: interrupted ({name}); the chunks saved in {folder} are kept. "
+                f"Resume with: {again}")
+    elif cmd == "radius":
+        line = (f"jaxsync radius: interrupted ({name}); a radius study is not resumable, "
+                f"nothing of it was saved. Rerun with: {again}")
+    else:
+        line = f"jaxsync{' ' + cmd if cmd else ''}: interrupted ({name})"
+    print(_one_line(line) if len(line) > MAX_LINE_CHARS else line, file=sys.stderr, flush=True)
+    return code
+
+
 def main(argv=None) -> int:
+    # Signal handlers first (before argparse, jax or numpy): a SIGINT/SIGTERM at any moment is
+    # recorded (sweep, radius: acted on at the next check; a second one stops at once) and
+    # ends in one line and exit 130/143, never in a silent kill or a swallowed exception.
+    from .sweep.store import signals
+    installed = signals.install()
+    try:
+        return _main(argv)
+    finally:
+        if installed:
+            signals.uninstall()
+
+
+def _main(argv) -> int:
+    from .sweep.store import signals
     ap = make_parser()
     # Overrides may also follow options (`bounds cfg --variant x a.b=1`): argparse leaves such
     # trailing a.b=v tokens unrecognised; anything else unrecognised is still an error.
     raw_argv = list(sys.argv[2:] if argv is None else argv[1:])
-    args, extra = ap.parse_known_args(argv)
-    args.raw_argv = raw_argv
-    bad = [e for e in extra if e.startswith("-") or "=" not in e or not hasattr(args, "overrides")]
-    if bad:
-        ap.error(f"unrecognized arguments: {' '.join(bad)}")
-    if extra:
-        args.overrides = list(args.overrides) + extra
-    from .config import ConfigError
+    args = None
     try:
-        return args.func(args)
-    except (ConfigError, CliError) as exc:
-        if args.debug:
-            raise
-        print(f"jaxsync: error: {exc}", file=sys.stderr)
-        return getattr(exc, "code", EXIT_INPUT)
-    except OSError as exc:
-        if args.debug:
-            raise
-        print(f"jaxsync: I/O error: {exc}", file=sys.stderr)
-        return EXIT_IO
-    except KeyboardInterrupt:  # a second Ctrl-C during a sweep, or one outside it
-        print("jaxsync: interrupted", file=sys.stderr)
-        return 130
+        args, extra = ap.parse_known_args(argv)
+        args.raw_argv = raw_argv
+        bad = [e for e in extra if e.startswith("-") or "=" not in e or not hasattr(args, "overrides")]
+        if bad:
+            ap.error(f"unrecognized arguments: {' '.join(bad)}")
+        if extra:
+            args.overrides = list(args.overrides) + extra
+        # run/bounds/plot have no chunk boundary to stop at: a signal stops them at once.
+        signals.set_graceful(args.command in ("sweep", "radius"))
+        _early_signal_check()
+        from .config import ConfigError
+        try:
+            code = args.func(args)
+        except (ConfigError, CliError) as exc:
+            if args.debug:
+                raise
+            print(f"jaxsync: error: {_one_line(exc)}", file=sys.stderr)
+            return getattr(exc, "code", EXIT_INPUT)
+        except OSError as exc:
+            if args.debug:
+                raise
+            print(f"jaxsync: I/O error: {_one_line(exc)}", file=sys.stderr)
+            return EXIT_IO
+        except MemoryError:
+            if args.debug:
+                raise
+            print("jaxsync: error: out of memory (a smaller sweep, --chunk-size or "
+                  "--max-points helps)", file=sys.stderr)
+            return EXIT_IO
+        if signals.received() is not None and code not in (130, 143):
+            # a signal after the last check (plots, assembly): the work is saved; say so
+            return _interrupted(args, signals.received())
+        return code
+    except _Interrupted as exc:
+        return _interrupted(args, exc.signum)
+    except KeyboardInterrupt as exc:   # SIGINT (a second one during a sweep)
+        return _interrupted(args, getattr(exc, "signum", 2))
+    except signals.TerminatedBySignal as exc:
+        return _interrupted(args, exc.signum)
 
 
 if __name__ == "__main__":

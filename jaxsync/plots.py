@@ -904,10 +904,30 @@ def radius_scaling_plot(scales, r_c_min, r_c_quantiles: dict, out_stem: Path, *,
 # A run directory: redraw from results.nc alone
 # =================================================================================================
 
+class ResultsFileError(ValueError):
+    """results.nc cannot be read as a sweep's results (the CLI reports it as bad input)."""
+
+
 def _open_results(path: Path):
+    """The results.nc of a sweep, loaded (file closed). ResultsFileError (one line naming the
+    file) when it is empty, truncated, not netCDF, or holds no per-run ``status``."""
     import xarray as xr
-    with xr.open_dataset(path) as f:
-        return f.load()
+    path = Path(path)
+    size = "?"
+    try:
+        size = path.stat().st_size
+        if size == 0:
+            raise ResultsFileError(f"{path}: results file is empty")
+        with xr.open_dataset(path, engine="scipy") as f:
+            ds = f.load()
+    except ResultsFileError:
+        raise
+    except Exception as exc:   # ValueError, TypeError, OSError, EOFError, struct.error, ...
+        why = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise ResultsFileError(f"{path}: not a readable results.nc ({size} bytes; {type(exc).__name__}: {why})") from None
+    if "status" not in ds.variables:
+        raise ResultsFileError(f"{path}: not a jaxsync sweep's results.nc (no 'status' variable)")
+    return ds
 
 
 def plot_run_dir(run_dir: Path, **opts) -> list:

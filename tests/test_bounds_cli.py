@@ -205,3 +205,26 @@ def test_sufficiency_smoke_margin_positive_converges():
     m, _tr, _conf = run_built(b)
     assert int(m["status"]) == Status.CONVERGED
     assert all(math.isfinite(float(e)) and float(e) < 1e-3 for e in m["final_e"])
+
+
+def test_unwritable_json_refused_before_computing(tmp_path, capsys, monkeypatch):
+    """`bounds C --json /proc/x.json`: exit 3 at once, naming the path given (it computed for
+    seconds first and then named its temp file)."""
+    import jaxsync.bounds_cli as BC
+
+    def boom(*a, **k):
+        raise AssertionError("bounds computed before the --json path was checked")
+    monkeypatch.setattr(BC, "bounds_for_config", boom)
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "pelican_pair.yaml"
+    for target in ("/proc/x.json", str(tmp_path)):
+        rc = main(["bounds", str(cfg), "--json", target])
+        err = capsys.readouterr().err
+        assert rc == 3, err
+        assert err.count("\n") == 1 and f"--json {target}" in err and ".tmp" not in err
+
+
+def test_atomic_json_writer_names_the_users_path(tmp_path):
+    import jaxsync.bounds_cli as BC
+    with pytest.raises(OSError) as ei:
+        BC._atomic_write_text(Path("/proc/x.json"), "{}")
+    assert ei.value.filename == "/proc/x.json"

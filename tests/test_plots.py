@@ -403,3 +403,16 @@ def test_time_plot_still_works(tmp_path):
     q = np.stack([q_d + 0.01, q_d - 0.01], axis=1)
     out = plots.time_plot({"t": t, "q": q, "q_d": q_d}, tmp_path / "fig", title="x")
     assert out.exists() and (tmp_path / "fig.pdf").exists()
+
+
+@pytest.mark.parametrize("content", [b"x\n", b"", b"CDF\x01\x00\x00\x00", b"\x00garbage" * 50])
+def test_cli_plot_unreadable_results_exit_2_one_line(tmp_path, capsys, content):
+    """An empty, truncated, garbage or text results.nc: exit 2, one line naming the file (it
+    was a traceback, exit 1)."""
+    from jaxsync.cli import main
+    (tmp_path / "results.nc").write_bytes(content)
+    rc = main(["plot", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert str(tmp_path / "results.nc") in err

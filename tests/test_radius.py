@@ -241,3 +241,23 @@ def test_unit_direction_times_radius_is_the_grid_engines_ic(family):
             xir, rad = S.sample_ic(at_r, key, d, 2, 2, jnp.float64)
             np.testing.assert_allclose(np.asarray(xi1 * r), np.asarray(xir), rtol=1e-15)
             assert float(rad) == r
+
+
+def test_radius_size_guard_and_allow_large(tmp_path, capsys):
+    """`jaxsync radius` refuses a study above --max-points before building anything (it used
+    to allocate np.arange(1e9) and die with a MemoryError traceback); --max-points and
+    --allow-large are its overrides."""
+    from jaxsync.cli import main
+
+    sweep = tmp_path / "huge.yaml"
+    sweep.write_text(
+        f"name: huge\nbase: {SWEEPS.parent / 'configs' / 'pelican_pair.yaml'}\naxes:\n"
+        "  gains.mu1: {geomspace: [1, 1000, 1000]}\n  gains.mu2: {geomspace: [1, 1000, 1000]}\n"
+        "  gains.K_d: {linspace: [1, 10, 1000]}\ninitial: {radii: [1.0], count: 1}\n")
+    rc = main(["radius", str(sweep), "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "radius study has 1000000000 elements" in err and "--allow-large" in err
+    assert not (tmp_path / "o").exists()
+    rc = main(["radius", str(sweep), "-o", str(tmp_path / "o"), "--max-points", "10"])
+    assert rc == 2 and "--max-points 10" in capsys.readouterr().err

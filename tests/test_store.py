@@ -693,3 +693,51 @@ def test_graceful_interrupt_second_signal_forces():
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(2)
     assert signal.getsignal(signal.SIGINT) is prev
+
+
+def _wait_for(cond, timeout=2.0):
+    t0 = time.time()
+    while not cond() and time.time() - t0 < timeout:
+        time.sleep(0.005)
+    return cond()
+
+
+def test_signal_before_the_engine_is_adopted_by_graceful_interrupt():
+    """The CLI installs the handlers first thing; a signal during the start-up is only
+    recorded (never raised inside whatever C callback runs then) and the engine's
+    GracefulInterrupt sees it, so the sweep stops before its first chunk."""
+    from jaxsync.sweep.store import signals
+    prev = signal.getsignal(signal.SIGTERM)
+    assert signals.install()
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert _wait_for(lambda: signals.received() == signal.SIGTERM)
+        with GracefulInterrupt() as gi:
+            assert gi.requested and gi.exit_code == 143
+        assert signals.installed()                   # still the CLI's handlers
+    finally:
+        signals.uninstall()
+    assert signal.getsignal(signal.SIGTERM) is prev
+
+
+def test_non_graceful_mode_stops_at_the_first_signal():
+    """Commands without a chunk boundary (run, bounds, plot) stop at the first signal."""
+    from jaxsync.sweep.store import TerminatedBySignal, signals
+    signals.install()
+    try:
+        signals.set_graceful(False)
+        with pytest.raises(TerminatedBySignal) as ei:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(2)
+        assert ei.value.code == 143 and signals.received() == signal.SIGTERM
+    finally:
+        signals.uninstall()
+
+
+def test_store_package_imports_without_numpy():
+    """The CLI imports the signal module before anything else: no numpy, no jax."""
+    code = ("import sys; import jaxsync.sweep.store.signals; "
+            "print('numpy' in sys.modules, 'jax' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(Path(STORE_PY).parents[3])))
+    assert r.stdout.split() == ["False", "False"], r.stderr

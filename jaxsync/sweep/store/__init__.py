@@ -60,15 +60,31 @@ API::
 Not thread-safe; one SweepStore per process and folder. The lock is ``flock``, which the kernel
 releases on kill -9; it is not reliable on NFS.
 """
+_LAZY = {
+    "SweepStore": "chunks", "_write_npz": "chunks", "chunk_digest": "chunks",
+    "read_manifest": "chunks", "open_results": "netcdf", "GracefulInterrupt": "signals",
+    "InterruptedBySignal": "signals", "TerminatedBySignal": "signals",
+}
+_SUBMODULES = ("_base", "chunks", "lock", "netcdf", "signals")
+
 from ._base import (CHUNK_DIR, CONFIG_NAME, CORRUPT_DIR, EXIT_INPUT, EXIT_IO, EXIT_LOCKED,
                     FORMAT, LOCK_NAME, MANIFEST_NAME, PROVENANCE_NAME, TMP_PATTERN, YAML_NAME,
                     IncompleteSweepError, StoreError, _atomic_write_bytes, _dumps, config_diff)
-from .chunks import SweepStore, _write_npz, chunk_digest, read_manifest
-from .netcdf import open_results
-from .signals import GracefulInterrupt
 
 __all__ = ["CHUNK_DIR", "CONFIG_NAME", "CORRUPT_DIR", "EXIT_INPUT", "EXIT_IO", "EXIT_LOCKED",
            "FORMAT", "LOCK_NAME", "MANIFEST_NAME", "PROVENANCE_NAME", "TMP_PATTERN", "YAML_NAME",
            "GracefulInterrupt", "IncompleteSweepError", "StoreError", "SweepStore",
            "_atomic_write_bytes", "_dumps", "_write_npz", "chunk_digest", "config_diff",
-           "open_results", "read_manifest"]
+           "open_results", "read_manifest", "InterruptedBySignal", "TerminatedBySignal"]
+
+
+def __getattr__(name):
+    """numpy-free import of the package (``signals`` is imported by the CLI before anything
+    else): the chunk store, results.nc reading and the signal classes load on first use."""
+    import importlib
+    if name in _SUBMODULES:
+        return importlib.import_module(f"{__name__}.{name}")
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{mod}"), name)

@@ -12,8 +12,6 @@ import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
-import numpy as np
-
 log = logging.getLogger("jaxsync.sweep.store")
 
 EXIT_INPUT, EXIT_IO, EXIT_LOCKED = 2, 3, 75
@@ -80,6 +78,7 @@ def _utc_now() -> str:
 
 
 def _json_default(o: Any):
+    import numpy as np   # lazy: the package imports without numpy (see __init__)
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, np.generic):

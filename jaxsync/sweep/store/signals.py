@@ -1,4 +1,17 @@
-"""SIGINT/SIGTERM handling of a sweep: a flag the engine checks between chunks."""
+"""SIGINT/SIGTERM handling of a sweep: a flag the engine checks between chunks.
+
+One process-wide state: :func:`install` (called first thing by the CLI, before jax is imported,
+so that a signal at any moment of the start-up is caught) puts a handler on SIGINT and SIGTERM
+that only records the first signal; :class:`GracefulInterrupt` (the engine's context manager)
+adopts that state, so a signal received during the start-up (imports, build, compile) stops the
+sweep before its first chunk. A second signal stops at once: :class:`InterruptedBySignal` (a
+KeyboardInterrupt) for SIGINT, :class:`TerminatedBySignal` (a SystemExit with code 128 + signum)
+otherwise; the CLI turns both into its one-line message with the resume command.
+
+The handler never raises on the first signal: raising there (Python's default SIGINT handler)
+can land inside a garbage-collection callback of a C extension, where the exception is printed
+as "Exception ignored" and swallowed, and the run goes on.
+"""
 from __future__ import annotations
 
 import logging
@@ -8,50 +21,149 @@ from typing import Optional
 
 log = logging.getLogger("jaxsync.sweep.store")
 
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class InterruptedBySignal(KeyboardInterrupt):
+    """A second SIGINT: stop at once."""
+
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(signum)
+        self.signum = signum
+        self.exit_code = 128 + signum
+
+
+class TerminatedBySignal(SystemExit):
+    """A second SIGTERM (or another non-SIGINT signal): stop at once, exit 128 + signum."""
+
+    def __init__(self, signum: int):
+        super().__init__(128 + signum)
+        self.signum = signum
+        self.exit_code = 128 + signum
+
+
+class _State:
+    def __init__(self):
+        self.signum: Optional[int] = None     # the first signal received
+        self.count = 0
+        self.force_on_second = True
+        self.graceful = True                  # False: the first signal stops at once too
+        self.active = False                   # a GracefulInterrupt is checking the flag
+        self.previous: dict = {}              # handlers before install()
+        self.installed = False
+
+
+_STATE = _State()
+
+
+def _handler(signum, frame):
+    st = _STATE
+    st.count += 1
+    first = st.signum is None
+    if first:
+        st.signum = signum
+        if st.graceful:
+            if st.active:
+                log.warning("received %s: stopping after the current chunk (send it again to "
+                            "stop at once)", signal.Signals(signum).name)
+            return
+    if st.force_on_second or (first and not st.graceful):
+        if signum == signal.SIGINT:
+            raise InterruptedBySignal(signum)
+        raise TerminatedBySignal(signum)
+
+
+def install(signals=SIGNALS) -> bool:
+    """Catch ``signals`` from now on (state reset). Main thread only (returns False elsewhere)."""
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    if _STATE.installed:
+        uninstall()
+    _STATE.signum, _STATE.count, _STATE.force_on_second = None, 0, True
+    _STATE.graceful, _STATE.active = True, False
+    _STATE.previous = {s: signal.getsignal(s) for s in signals}
+    for s in signals:
+        signal.signal(s, _handler)
+    _STATE.installed = True
+    return True
+
+
+def uninstall() -> None:
+    """Restore the handlers that :func:`install` replaced."""
+    prev, _STATE.previous = _STATE.previous, {}
+    for s, h in prev.items():
+        signal.signal(s, h if h is not None else signal.SIG_DFL)
+    _STATE.installed = False
+
+
+def set_graceful(graceful: bool) -> None:
+    """True: the first signal is only recorded (a sweep stops at its next check); False: it
+    stops at once, like the second (commands without a chunk boundary to stop at)."""
+    _STATE.graceful = bool(graceful)
+
+
+def installed() -> bool:
+    return _STATE.installed
+
+
+def received() -> Optional[int]:
+    """The first signal received since :func:`install` (None if none)."""
+    return _STATE.signum
+
+
+def exit_code() -> int:
+    return 128 + _STATE.signum if _STATE.signum is not None else 0
+
 
 class GracefulInterrupt:
     """Context manager: SIGINT/SIGTERM set ``.requested`` (and ``.signum``, the first signal)
     instead of killing the process; the engine checks the flag between chunks and exits with
-    ``.exit_code`` (130 SIGINT, 143 SIGTERM). A second signal stops at once (KeyboardInterrupt
-    for SIGINT, SystemExit(128 + signum) otherwise) if ``force_on_second``. The previous
-    handlers are restored on exit. Outside the main thread it installs nothing."""
+    ``.exit_code`` (130 SIGINT, 143 SIGTERM). A signal received before entering (after the CLI's
+    :func:`install`) counts. A second signal stops at once (KeyboardInterrupt for SIGINT,
+    SystemExit(128 + signum) otherwise) if ``force_on_second``. Handlers it installed itself
+    are restored on exit. Outside the main thread it installs nothing."""
 
-    def __init__(self, signals=(signal.SIGINT, signal.SIGTERM), force_on_second: bool = True):
+    def __init__(self, signals=SIGNALS, force_on_second: bool = True):
         self.signals = tuple(signals)
         self.force_on_second = force_on_second
-        self.requested = False
-        self.signum: Optional[int] = None
-        self._previous: dict = {}
+        self._owner = False
+        self._active = False
+
+    @property
+    def requested(self) -> bool:
+        return self._active and _STATE.signum is not None
+
+    @property
+    def signum(self) -> Optional[int]:
+        return _STATE.signum if self._active else None
 
     @property
     def exit_code(self) -> int:
         return 128 + self.signum if self.requested else 0
 
-    def _handler(self, signum, frame):
-        if self.requested and self.force_on_second:
-            self._restore()
-            if signum == signal.SIGINT:
-                raise KeyboardInterrupt
-            raise SystemExit(128 + signum)
-        if not self.requested:
-            self.requested, self.signum = True, signum
-            log.warning("received %s: stopping after the current chunk (send it again to stop "
-                        "at once)", signal.Signals(signum).name)
+    @property
+    def _handler(self):
+        return _handler
 
     def __enter__(self):
         if threading.current_thread() is not threading.main_thread():
             log.warning("GracefulInterrupt: not in the main thread; no handlers installed")
             return self
-        for s in self.signals:
-            self._previous[s] = signal.getsignal(s)
-            signal.signal(s, self._handler)
+        if not _STATE.installed:
+            install(self.signals)
+            self._owner = True
+        self._saved = (_STATE.force_on_second, _STATE.graceful, _STATE.active)
+        _STATE.force_on_second, _STATE.graceful, _STATE.active = self.force_on_second, True, True
+        self._active = True
         return self
 
     def _restore(self):
-        prev, self._previous = self._previous, {}
-        for s, h in prev.items():
-            signal.signal(s, h if h is not None else signal.SIG_DFL)
+        if self._owner:
+            uninstall()
+            self._owner = False
 
     def __exit__(self, *exc):
+        if self._active:
+            _STATE.force_on_second, _STATE.graceful, _STATE.active = self._saved
         self._restore()
         return False
