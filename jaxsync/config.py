@@ -86,16 +86,29 @@ class CouplingConfig:
                                 accepts=(("p", "p"), ("p", "p", "n")))
 
 
+#: Most RK4 substeps per dt a config may ask for (the step count is a 32-bit integer inside the
+#: simulator; a step this fine is never needed at a sensible dt).
+MAX_SUBSTEPS = 2**16
+#: Largest gain (K_p, K_d, mu1, mu2, coupling, a sweep's scale): float64 cannot represent the
+#: closed loop beyond it (the Jacobian's entries, the squares and products of gains in the
+#: Theorem 3 bounds (43)-(44) overflow near 1e154); gains up to this bound that RK4 cannot
+#: integrate at the configured step are run and labelled (docs/status.md), not refused.
+MAX_GAIN = 1e100
+_GAIN_WHY = "larger gains overflow float64 in the closed loop and the Theorem 3 bounds"
+
+
 @dataclass(frozen=True)
 class GainsConfig:
     K_p: Any = _f(10.0, "array", "proportional gain k_p per robot [N m/rad]", shape=("p",),
-                  check="positive")
+                  check="positive", max=MAX_GAIN, max_why=_GAIN_WHY)
     K_d: Any = _f(1.0, "array", "derivative gain k_d per robot [N m s/rad]", shape=("p",),
-                  check="positive")
-    mu1: float = _f(50.0, "float", "observer gain mu1 [1/s]", check="positive")
-    mu2: float = _f(6700.0, "float", "observer gain mu2 [1/s^2]", check="positive")
+                  check="positive", max=MAX_GAIN, max_why=_GAIN_WHY)
+    mu1: float = _f(50.0, "float", "observer gain mu1 [1/s]", check="positive", max=MAX_GAIN,
+                    max_why=_GAIN_WHY)
+    mu2: float = _f(6700.0, "float", "observer gain mu2 [1/s^2]", check="positive",
+                    max=MAX_GAIN, max_why=_GAIN_WHY)
     coupling: float = _f(1.0, "float", "coupling gain k multiplying the topology pattern",
-                         check="nonneg")
+                         check="nonneg", max=MAX_GAIN, max_why=_GAIN_WHY)
     friction_compensation: bool = _f(True, "bool", "add f(v_hat) to the torque as in (47)")
 
 
@@ -130,7 +143,8 @@ class InitialConfig:
 class SimulationConfig:
     T: float = _f(10.0, "float", "horizon [s]", check="positive")
     dt: float = _f(1.0e-3, "float", "output/metric step [s]", check="positive")
-    substeps: Any = _f("auto", "int_or_auto", "RK4 steps per dt, or auto (from the gains)")
+    substeps: Any = _f("auto", "int_or_auto", "RK4 steps per dt, or auto (from the gains)",
+                       max=MAX_SUBSTEPS)
     record_every: int = _f(10, "int", "keep every k-th dt step in the trajectory file",
                            check="positive")
     precision: str = _f("float64", "str", "floating point precision", choices=("float64", "float32"))
@@ -390,7 +404,10 @@ def _apply_rule(x, meta, key, loc):
         if not ok(x):
             raise _err(key, f"{text}, got {_fmt_num(x)} ({meta.get('doc', '')})", loc)
     if "max" in meta and x > meta["max"]:
-        raise _err(key, f"must be <= {meta['max']}, got {_fmt_num(x)}", loc)
+        m = meta["max"]
+        bound = f"{m:g}" if isinstance(m, float) else str(m)
+        raise _err(key, f"must be <= {bound}, got {_fmt_num(x)}"
+                   + (f" ({meta['max_why']})" if meta.get("max_why") else ""), loc)
 
 
 def _v_float(v, meta, key, loc):

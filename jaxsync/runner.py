@@ -16,6 +16,7 @@ from .config import RunConfig
 from .integrate import ACCURACY_LIMIT, STABILITY_LIMIT
 from .labels import confirmation_substeps, needs_confirmation, rule_v2
 from .metrics import Status, pair_indices
+from .sweep.engine import MAX_CONFIRM_SUBSTEPS
 
 __all__ = ["simulate_built", "run_to_folder", "summarize"]
 
@@ -40,6 +41,7 @@ def _f(x):
 
 def summarize(b: Built, m: dict, confirmation: dict | None) -> dict:
     h = b.dt / b.substeps
+    rho_known = math.isfinite(b.rho)
     pairs = pair_indices(b.p)
     status = Status(int(m["status"]))
     s = {
@@ -75,16 +77,21 @@ def summarize(b: Built, m: dict, confirmation: dict | None) -> dict:
             "dt": b.dt, "substeps": b.substeps, "substeps_auto": b.substeps_auto, "h": h,
             "rho_estimate": _f(b.rho), "h_rho": _f(h * b.rho),
             "accuracy_limit": ACCURACY_LIMIT, "stability_limit": STABILITY_LIMIT,
-            "step_ok": bool(h * b.rho <= ACCURACY_LIMIT),
+            # an unknown (non-finite) rate is never called a good step
+            "step_ok": bool(rho_known and h * b.rho <= ACCURACY_LIMIT),
         },
         "units": {"errors": "rad (Euclidean norm over joints)", "torque": "N m (max |tau| over joints)",
                   "decay_rate": "1/s, of ||s_c|| (not squared)"},
     }
     if not s["integration"]["step_ok"]:
+        checked = ("the run was confirmed at finer steps (see confirmation)"
+                   if confirmation and confirmation.get("substeps") else
+                   "no finer-step confirmation was possible (see confirmation)")
         s["integration"]["warning"] = (
-            f"h*rho = {h * b.rho:.3g} exceeds RK4's accuracy regime ({ACCURACY_LIMIT}); "
-            + ("beyond its stability limit; " if h * b.rho > STABILITY_LIMIT else "")
-            + "the run was confirmed at finer steps (see confirmation)")
+            (f"h*rho = {h * b.rho:.3g} exceeds RK4's accuracy regime ({ACCURACY_LIMIT}); "
+             + ("beyond its stability limit; " if h * b.rho > STABILITY_LIMIT else "")
+             if rho_known else "the closed-loop rate rho could not be estimated (not finite); ")
+            + checked)
     if confirmation:
         s["confirmation"] = confirmation
     return s
@@ -95,12 +102,25 @@ def run_built(b: Built):
     m, tr = simulate_built(b)
     confirmation = None
     h = b.dt / b.substeps
-    if bool(needs_confirmation(m["status"], h, b.rho)):
+    if bool(needs_confirmation(m["status"], h, b.rho)) or not math.isfinite(b.rho):
         s1, s2 = confirmation_substeps(b.dt, b.substeps, b.rho)
+        if s2 > MAX_CONFIRM_SUBSTEPS or not math.isfinite(b.rho):
+            # The confirmation steps are out of reach (as in the sweep engine): no verdict
+            # from the main run alone; a blow-up is UNDECIDED, a bounded run UNDER_RESOLVED.
+            raw = Status(int(m["status"]))
+            final = Status.UNDECIDED if raw == Status.DIVERGED else Status.UNDER_RESOLVED
+            confirmation = {"rule": "v2 (docs/status.md)", "raw_status": raw.name,
+                            "substeps": [], "not_run": (
+                                f"the confirmation would need {s2} substeps per dt, above "
+                                f"{MAX_CONFIRM_SUBSTEPS}" if math.isfinite(b.rho) else
+                                "rho is not finite")}
+            m = dict(m)
+            m["status"] = np.asarray(final)
+            return m, tr, confirmation
         m1, _ = simulate_built(b, substeps=s1, record=False)
         m2, _ = simulate_built(b, substeps=s2, record=False)
         final = rule_v2(m["status"], m["peak_s_c"], m1["status"], m1["peak_s_c"], m2["status"])
-        confirmation = {"rule": "v2 (RELIABILITY §0 item 3)", "raw_status": Status(int(m["status"])).name,
+        confirmation = {"rule": "v2 (docs/status.md)", "raw_status": Status(int(m["status"])).name,
                         "substeps": [s1, s2],
                         "status_at": [Status(int(m1["status"])).name, Status(int(m2["status"])).name],
                         "peak_s_c_at": [_f(m1["peak_s_c"]), _f(m2["peak_s_c"])]}
@@ -120,8 +140,15 @@ def _atomic_write(path: Path, data: bytes):
 
 def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = True) -> dict:
     b = build(cfg)
+    needed = b.substeps
+    if b.substeps_auto and b.substeps > MAX_CONFIRM_SUBSTEPS:
+        # substeps: auto asked for more RK4 steps than any run makes (h rho <= 0.5 at a huge
+        # rho): run at the cap; the status and the step warning then say it is not resolved.
+        b = b._replace(substeps=MAX_CONFIRM_SUBSTEPS)
     m, tr, conf = run_built(b)
     summary = summarize(b, m, conf)
+    if needed != b.substeps:
+        summary["integration"]["substeps_needed"] = needed
     summary["name"] = cfg.name
     out.mkdir(parents=True, exist_ok=True)
     _atomic_write(out / "resolved_config.yaml", resolved_yaml.encode())

@@ -107,3 +107,53 @@ def test_module_entry_point_no_traceback(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0
+
+
+def test_gain_beyond_float64_range_refused(tmp_path, capsys):
+    """mu2 = 1e308 overflowed the closed loop (h*rho became "inf", the printing crashed, or the
+    friction rate hid it and step_ok said true): the schema bounds every gain."""
+    for ov in ("gains.mu2=1.0e+308", "gains.mu1=1.0e+150", "gains.K_p=1.0e+200",
+               "gains.coupling=1.0e+101"):
+        rc = main(["run", str(ROOT / "configs" / "pelican_pair.yaml"), ov, "-o",
+                   str(tmp_path / "o")])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1, err
+        assert ov.split("=")[0] in err and "must be <= 1e+100" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_huge_representable_gain_is_contained(tmp_path, capsys):
+    """mu2 = 1e50 is representable but no RK4 step resolves it: the run finishes (it used to
+    ask for 2e22 substeps and die with an OverflowError), is labelled UNDECIDED, says the step
+    is not ok, and every number it prints is a number."""
+    out = tmp_path / "o"
+    rc = main(["run", str(ROOT / "configs" / "pelican_pair.yaml"), "gains.mu2=1.0e+50",
+               "simulation.T=0.02", "-o", str(out), "--no-figure"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    s = json.loads((out / "summary.json").read_text())
+    integ = s["integration"]
+    assert s["status"] == "UNDECIDED"
+    assert integ["step_ok"] is False and integ["substeps"] == 1024
+    assert integ["substeps_needed"] > 10**20
+    assert integ["h_rho"] == pytest.approx(integ["h"] * integ["rho_estimate"])
+    assert "no finer-step confirmation" in integ["warning"]
+    assert s["confirmation"]["substeps"] == []
+    assert f"h*rho = {integ['h_rho']:.3g}" in cap.out
+
+
+def test_summary_number_formatting_handles_non_finite():
+    from jaxsync.cli import _num
+    assert _num("inf", ".3g") == "inf" and _num(None, ".3g") == "n/a"
+    assert _num(float("nan"), ".3g") == "nan" and _num(1234.5, ".3g") == "1.23e+03"
+
+
+def test_long_values_shortened_in_errors(tmp_path, capsys):
+    """A 200 000-character family, a 100 000-digit number: one short line (it was 100-200 kB)."""
+    for text in ("robots:\n  family: " + "a" * 200_000 + "\n", "gains:\n  mu2: " + "9" * 100_000):
+        cfg = tmp_path / "long.yaml"
+        cfg.write_text(text)
+        rc = main(["run", str(cfg), "-o", str(tmp_path / "o")])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1 and len(err) < 1000, len(err)
+        assert "characters]" in err

@@ -117,7 +117,8 @@ THROUGHPUT_STEPS_PER_S = 2.0e6
 #: traced argument of the chunk program (it was folded in as a constant; round-off level).
 FINGERPRINT_VERSION = 3
 
-_SCALE_META = dict(kind="float", check="positive",
+_SCALE_META = dict(kind="float", check="positive", max=1e100,
+                   max_why="larger factors overflow float64 in the closed loop",
                    doc="joint factor on K_d, mu1 and mu2 (semi-global scaling)")
 
 
