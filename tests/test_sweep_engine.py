@@ -20,8 +20,10 @@ device counts (1 vs 4), finer-step confirmations included (E1, E2).
 What makes it hold: the sweep kernel is elementwise (jaxsync.unrolled, jaxsync._trig; the
 spectral-radius estimate sums in a fixed order), so no reduction or matmul whose order XLA
 picks per batch shape is left; and every device runs a batch of at least
-engine.MIN_ROWS_PER_DEVICE = 2 rows, because at one row XLA compiles scalar code that rounds
-differently (XLA:CPU contracts a*b + c into FMAs per fusion, and the fusions differ); and
+a multiple of 8 rows (engine.ROW_BLOCK_BYTES: one 512-bit vector of float64 per row), because
+rows that XLA's vectorised loop leaves to a scalar remainder (one row per device, or the 5th of
+5) are computed by code that rounds differently (XLA:CPU contracts a*b + c into FMAs per
+fusion, and the fusions differ); and
 everything the elements share (problem, gains, key, thresholds, dt) is a traced argument,
 because XLA constant-folds closure constants differently in the 1-device and the multi-device
 program. The same scalar-code effect makes a loop of UNBATCHED single runs differ from a chunk
@@ -146,10 +148,11 @@ def run_sub(out, n_devices, overrides=KILL_OV, n_runs=N_KILL):
     assert f"{n_runs} runs" in p.stderr and f"{n_devices} device(s)" in p.stderr, p.stderr
     prov = json.loads((Path(out) / "provenance.json").read_text())
     # the chunk grid is the requested size on any device count; the compiled batch is rounded
-    # up to a multiple of the device count (7 -> 8 on 4; padding rows are never written)
+    # up to a multiple of 8 rows per device (7 -> 8 on 1 device, 32 on 4; padding rows are
+    # never written)
     assert prov["device_count"] == n_devices
     assert prov["chunk_size"] == SUB_CHUNK
-    assert prov["batch_per_call"] == -(-SUB_CHUNK // n_devices) * n_devices
+    assert prov["batch_per_call"] == E.padded_batch(SUB_CHUNK, n_devices, 8) == 8 * n_devices
     return per_run(out)
 
 
@@ -241,7 +244,7 @@ def layouts(ref, tmp_path_factory):
         out = tmp_path_factory.mktemp(f"cs{cs}") / "out"
         rc, _, err = run_cli(SWEEP, "-o", out, "--chunk-size", cs, "--no-plot")
         assert rc == 0, err
-        # chunk size 1: 36 chunks of one run, each computed in a padded batch of 2
+        # chunk size 1: 36 chunks of one run, each computed in a padded batch of 8
         assert f"{-(-N_REF // cs)} of {-(-N_REF // cs)} chunks to compute" in err
         res[cs] = per_run(out)
     return res
@@ -319,8 +322,8 @@ def test_e1_same_layout_in_process_and_subprocess(layouts, devices):
 
 @pytest.mark.parametrize("cs", [1, 64])
 def test_e1_bitwise(layouts, cs):
-    """RELIABILITY E1: bitwise identical for chunk sizes 1, 7 and 64 (chunk size 1 runs as a
-    padded per-device batch of engine.MIN_ROWS_PER_DEVICE = 2)."""
+    """E1: bitwise identical for chunk sizes 1, 7 and 64 (chunk size 1 runs as a padded
+    per-device batch of 8 rows)."""
     assert_bitwise(layouts[REF_CHUNK], layouts[cs])
 
 
@@ -328,6 +331,94 @@ def test_e2_one_vs_four_devices(devices):
     a, b = devices[1], devices[4]
     assert (a["confirmed"] == 1).any()                          # the confirmation path too
     assert_bitwise(a, b)
+
+
+#: chunk sizes of the layout-range test (E1): per-device batches of 1 to 13 rows before the
+#: engine's padding, remainders 1..7 of the vector width included (5 rows per device was the
+#: layout that differed: its 5th row ran in the vectoriser's scalar remainder loop).
+LAYOUT_CHUNKS = (2, 3, 5, 6, 9, 11, 13)
+#: (device count, chunk sizes) of the subprocess part: 5 and 10 rows per device on 2 devices,
+#: 2, 3 and 4 rows on 3 devices.
+DEVICE_LAYOUTS = ((2, (9, 10)), (3, (5, 8, 11)))
+
+LAYOUT_SCRIPT = r"""
+import json, sys
+import numpy as np
+import jax
+jax.config.update("jax_enable_x64", True)
+from jaxsync.build import build
+from jaxsync.sweep import engine as E, spec as S
+cfg = S.load_sweep_config(sys.argv[1])
+out = sys.argv[2]
+built = build(cfg.base)
+paths, pattern, key, rho_fric, sub = E.sweep_inputs(cfg, built)
+N, nic = S.n_total(cfg), S.n_ic(cfg)
+g = np.arange(N)
+vals = S.gain_values(cfg, g // nic)
+V = np.stack([vals[p] for p in paths], -1)
+c = (g % nic).astype(np.int32)
+res = {}
+for cs in json.loads(sys.argv[3]):
+    prog = E.make_chunk_program(built, pattern, paths, cfg.initial, key, rho_fric, cs)
+    outs = [E.compute_chunk(prog, V[a:a + cs], c[a:a + cs], sub, built.dt, built.dtype)
+            for a in range(0, N, cs)]
+    for k in E.RESULT_FIELDS:
+        res[f"{cs}:{k}"] = np.concatenate([o[k] for o in outs]).astype(E.RESULT_FIELDS[k])
+    res[f"{cs}:batch"] = np.asarray([prog.chunk_size, prog.n_devices])
+np.savez(out, **res)
+"""
+
+
+def _layout_arrays(cfg, cs, devices=None):
+    """Every row of the fixture computed chunk by chunk at chunk size ``cs`` (compute_chunk:
+    main run and rule-v2 confirmations), as the per-run fields."""
+    ei = engine_inputs(cfg)
+    b = ei.built
+    sub = E.sweep_inputs(cfg, b)[4]
+    nic = S.n_ic(cfg)
+    g = np.arange(N_REF)
+    vals = S.gain_values(cfg, g // nic)
+    V = np.stack([vals[p] for p in ei.paths], -1)
+    c = (g % nic).astype(np.int32)
+    prog = make_chunk_program(b, ei.pattern, ei.paths, cfg.initial, ei.key, ei.rho_fric, cs,
+                              devices)
+    outs = [compute_chunk(prog, V[a:a + cs], c[a:a + cs], sub, b.dt, b.dtype)
+            for a in range(0, N_REF, cs)]
+    return {k: np.concatenate([o[k] for o in outs]).astype(RESULT_FIELDS[k])
+            for k in RESULT_FIELDS}
+
+
+def test_e1_bitwise_over_a_range_of_chunk_sizes(ref):
+    """E1 over many per-device batch sizes (not only 1/7/64), finer-step confirmations
+    included: every chunk size gives the reference run's bits (1 device, in-process)."""
+    cfg = S.load_sweep_config(SWEEP)
+    bad = {}
+    for cs in LAYOUT_CHUNKS:
+        got = _layout_arrays(cfg, cs)
+        diff = [k for k in RESULT_FIELDS if got[k].tobytes() != ref.arrays[k].tobytes()]
+        if diff:
+            bad[cs] = diff
+    assert not bad, f"chunk sizes whose results differ from chunk {REF_CHUNK}: {bad}"
+
+
+@pytest.mark.parametrize("n_devices,sizes", DEVICE_LAYOUTS)
+def test_e2_bitwise_over_device_counts_and_chunk_sizes(ref, tmp_path, n_devices, sizes):
+    """E2 over device counts 2 and 3 with several chunk sizes each (2..10 rows per device):
+    the reference run's bits (subprocess: the device count is fixed when jax starts)."""
+    out = tmp_path / "layouts.npz"
+    p = subprocess.run([sys.executable, "-c", LAYOUT_SCRIPT, str(SWEEP), str(out),
+                        json.dumps(list(sizes))], env=sub_env(n_devices), cwd=ROOT,
+                       capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, p.stderr[-3000:]
+    bad = {}
+    with np.load(out) as z:
+        for cs in sizes:
+            assert z[f"{cs}:batch"][1] == n_devices
+            diff = [k for k in RESULT_FIELDS
+                    if z[f"{cs}:{k}"].tobytes() != ref.arrays[k].tobytes()]
+            if diff:
+                bad[cs] = diff
+    assert not bad, f"{n_devices} devices: chunk sizes that differ from the reference: {bad}"
 
 
 def _free_port() -> int:
@@ -686,6 +777,92 @@ def test_c1_c2_sigint_then_sigterm_then_resume(kill_ref, tmp_path):
     ev = chunk_events(out)
     assert len(ev) == len(set(ev)) == N_KILL_CHUNKS              # nothing computed twice
     assert_bitwise(per_run(out), kill_ref)
+
+
+#: moments [s after the start] of the early-signal test: during the interpreter start-up and
+#: the imports, during jax's import and set-up, and at the engine's build / first compile.
+EARLY_SIGNAL_TIMES = (0.1, 0.6, 1.5)
+
+
+def _signal_run(out, schedule, timeout=120):
+    """Start the KILL-variant sweep in a subprocess and send ``schedule`` = [(when, signal)]:
+    ``when`` a number of seconds after the previous event (the start, or the signal before),
+    or "running" (the engine printed its start line). Returns (exit code, stderr)."""
+    import threading
+    p = subprocess.Popen(sub_cmd(out), env=sub_env(1), cwd=ROOT, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    lines, started = [], threading.Event()
+
+    def reader():
+        for line in p.stderr:
+            lines.append(line)
+            if "chunks to compute" in line:
+                started.set()
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    t_prev = time.monotonic()
+    try:
+        for when, sig in schedule:
+            if when == "running":
+                started.wait(timeout)
+            else:
+                time.sleep(max(0.0, t_prev + when - time.monotonic()))
+            if p.poll() is None:
+                p.send_signal(sig)
+            t_prev = time.monotonic()
+        p.wait(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    th.join(10)
+    return p.returncode, "".join(lines)
+
+
+def _assert_interrupted(rc, err, out, code):
+    assert rc == code, err[-3000:]
+    assert "Traceback" not in err and "Exception ignored" not in err, err[-3000:]
+    said = [ln for ln in err.splitlines() if "interrupted" in ln]
+    assert len(said) == 1, err[-3000:]
+    if out.is_dir():     # the folder exists: the one line says how to resume
+        assert f"Resume with: jaxsync sweep {SWEEP} " in said[0], said[0]
+    assert not [f for f in out.rglob("*") if ".tmp" in f.name] if out.is_dir() else True
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_early_signal_any_time_exits_with_one_line(tmp_path, sig, code):
+    """SIGINT/SIGTERM in the first seconds (imports, jax set-up, build, compile): always
+    130/143 and one line, with the resume command once the folder exists (it used to be a
+    silent kill, an ignored KeyboardInterrupt or no resume command)."""
+    for i, t in enumerate(EARLY_SIGNAL_TIMES):
+        out = tmp_path / f"out{i}"
+        rc, err = _signal_run(out, [(t, sig)])
+        _assert_interrupted(rc, err, out, code)
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_double_signal_gives_the_resume_command(tmp_path, sig, code):
+    """A second signal stops at once; the resume command is printed for both signals (a
+    second SIGINT said only "interrupted", a second SIGTERM nothing at all)."""
+    out = tmp_path / "out"
+    rc, err = _signal_run(out, [("running", sig), (0.1, sig)])
+    _assert_interrupted(rc, err, out, code)
+    assert out.is_dir()
+    # and the folder resumes to the full, bitwise-equal sweep
+    rc, _, err = run_cli(SWEEP, *KILL_OV, "-o", out, "--chunk-size", SUB_CHUNK, "--no-plot")
+    assert rc == 0, err
+
+
+def test_unresolvable_gain_in_a_sweep_is_contained(tmp_path):
+    """mu2 = 1e50 (rho ~ 1e25) used to raise OverflowError in compute_chunk (2^75 confirmation
+    substeps into an int64): now every run is labelled, none CONVERGED, exit 0."""
+    out = tmp_path / "out"
+    rc, _, err = run_cli(SWEEP, "axes.gains.mu2={list: [1.0e+50]}", "-o", out, "--chunk-size",
+                         REF_CHUNK, "--no-plot")
+    assert rc == 0, err
+    a = per_run(out)
+    assert np.all(np.isin(a["status"], (Status.UNDECIDED, Status.UNDER_RESOLVED))), a["status"]
+    assert np.all(a["confirmed"] == 0) and np.all(a["h_rho"] > 1e10)
 
 
 # ------------------------------------------------------------------------------ C4

@@ -33,8 +33,13 @@ __all__ = ["SWEEPABLE", "element_gains", "ChunkProgram", "run_sweep", "RESULT_FI
 
 #: gain paths a sweep may vary; gains.scale multiplies K_d, mu1 and mu2 jointly.
 SWEEPABLE = ("gains.K_p", "gains.K_d", "gains.mu1", "gains.mu2", "gains.coupling", "gains.scale")
-#: smallest per-device batch of a chunk program (see _shard_program).
-MIN_ROWS_PER_DEVICE = 2
+#: every per-device batch of a chunk program is a multiple of this many bytes of one float
+#: per row, i.e. of 8 float64 / 16 float32 rows: a whole number of the widest CPU vector
+#: registers (512 bit, AVX-512; two AVX2 registers), so that XLA's vectorised loops never run a
+#: remainder iteration. Rows in a remainder iteration were computed by different (scalar) code
+#: that rounds differently: measured on AVX2, a batch of 5 rows per device gave its 5th row
+#: final ||s_c|| a few ulps off, so results depended on chunk size and device count.
+ROW_BLOCK_BYTES = 64
 #: finer-step confirmations above this many substeps per dt are not run; such elements keep
 #: UNDER_RESOLVED (bounded) or UNDECIDED (blown up) instead of an unconfirmed verdict.
 MAX_CONFIRM_SUBSTEPS = 1024
@@ -157,6 +162,7 @@ def program_from_setup(setup, built, family: str, consts, chunk_size: int,
     -> (gains, xi, radius)``: the main run (run_element) and the rate (rate_element) of each,
     sharded by _shard_program. Shared by the grid sweep and the radius study."""
     n_steps, controller = built.n_steps, built.controller
+    rows = rows_per_block(built.dtype)
 
     def element(vals, c, substeps, k):
         gains, xi, radius = setup(vals, c, k)
@@ -167,10 +173,23 @@ def program_from_setup(setup, built, family: str, consts, chunk_size: int,
         gains, xi, _ = setup(vals, c, k)
         return rate_element(k, gains, xi, family=family, controller=controller)
 
-    return _shard_program(element, rate, consts, chunk_size, devices)
+    return _shard_program(element, rate, consts, chunk_size, devices, rows)
 
 
-def _shard_program(element, rate, consts, chunk_size: int, devices=None) -> ChunkProgram:
+def rows_per_block(dtype) -> int:
+    """Rows per device batch block: ROW_BLOCK_BYTES of one ``dtype`` number per row."""
+    return max(1, ROW_BLOCK_BYTES // np.dtype(dtype).itemsize)
+
+
+def padded_batch(chunk_size: int, n_devices: int, block: int) -> int:
+    """The compiled batch of a chunk: ``chunk_size`` rounded up so that every one of the
+    ``n_devices`` shards is the same multiple of ``block`` rows."""
+    per_device = -(-max(int(chunk_size), 1) // n_devices)
+    return -(-per_device // block) * block * n_devices
+
+
+def _shard_program(element, rate, consts, chunk_size: int, devices=None,
+                   block: int = 8) -> ChunkProgram:
     """jit(shard_map(vmap(element))) with element(vals, index, substeps, consts): vals and
     index are split over the devices along the batch axis; substeps is ONE traced integer for
     the whole call and consts (problem, base gains, pattern, IC key, thresholds: a pytree) are
@@ -189,11 +208,12 @@ def _shard_program(element, rate, consts, chunk_size: int, devices=None) -> Chun
 
     devices = list(devices) if devices is not None else jax.local_devices()
     nd = len(devices)
-    # Shards must be equal, and at least MIN_ROWS_PER_DEVICE long: with one row per device
-    # XLA drops the batch dimension and compiles scalar code that rounds differently from the
-    # vectorised program (measured: ~1e-11 relative after 500 steps), which would make results
-    # depend on the chunk size and the device count (RELIABILITY E1/E2).
-    chunk_size = int(math.ceil(max(chunk_size, MIN_ROWS_PER_DEVICE * nd) / nd) * nd)
+    # Shards must be equal, and each a multiple of ``block`` rows (see ROW_BLOCK_BYTES): a
+    # shorter or ragged shard runs (some) rows through scalar code that rounds differently
+    # from the vectorised loop body (measured: one row per device ~1e-11 relative after 500
+    # steps; the 5th of 5 rows a few ulps), which would make results depend on the chunk size
+    # and the device count (docs/reliability.md, reproducibility).
+    chunk_size = padded_batch(chunk_size, nd, block)
     mesh = Mesh(np.array(devices), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     # shard_map, not a plain sharded jit: each device runs its own vmap over its shard, so
@@ -235,6 +255,15 @@ def _pad(a: np.ndarray, size: int):
     return np.concatenate([a, reps], axis=0)
 
 
+def _confirm_substeps(dt: float, substeps: int, rho: float) -> int:
+    """labels.confirmation_substeps' h1 substeps, capped just above MAX_CONFIRM_SUBSTEPS (an
+    enormous rho, e.g. mu2 = 1e50, asks for more than an int64 holds); a non-finite rho has
+    no usable h1 either: such rows are never confirmed (UNDECIDED / UNDER_RESOLVED)."""
+    if not math.isfinite(rho):
+        return MAX_CONFIRM_SUBSTEPS + 1
+    return min(confirmation_substeps(dt, substeps, rho)[0], MAX_CONFIRM_SUBSTEPS + 1)
+
+
 def compute_chunk(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps: int, dt: float,
                   dtype) -> dict:
     """Main run + rule-v2 confirmation of flagged rows for one chunk of ``len(c)`` valid rows.
@@ -259,7 +288,7 @@ def compute_chunk(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps:
     flag &= out["status"] < Status.SINGULAR_INERTIA
     idx = np.nonzero(flag)[0]
     if idx.size:
-        s1 = np.array([confirmation_substeps(dt, substeps, float(out["rho"][i]))[0] for i in idx],
+        s1 = np.array([_confirm_substeps(dt, substeps, float(out["rho"][i])) for i in idx],
                       np.int64)
         runnable = s1 * 2 <= MAX_CONFIRM_SUBSTEPS
         too_fine = idx[~runnable]

@@ -402,7 +402,8 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
     from ..build import build
     from ..metrics import Status
     from . import spec as S
-    from .engine import compute_chunk, per_gain_theorem3, provenance, sweep_inputs
+    from .engine import (compute_chunk, padded_batch, per_gain_theorem3, provenance,
+                         rows_per_block, sweep_inputs)
 
     stream = stream or sys.stderr
     t0 = time.perf_counter()
@@ -440,7 +441,7 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
     # the last rounds have few active elements: a second, small program (compiled on first
     # use) avoids simulating a whole padded chunk for them
     programs = {C: prog}
-    C_small = int(math.ceil(max(1, C // 8) / prog.n_devices) * prog.n_devices)
+    C_small = padded_batch(max(1, C // 8), prog.n_devices, rows_per_block(built.dtype))
 
     def program_for(rows):
         if rows > C_small or C_small >= C:
