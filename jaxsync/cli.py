@@ -11,6 +11,7 @@ every error is one line: long values are shortened, with their length, by ``_one
 from __future__ import annotations
 
 import argparse
+import errno
 import math
 import os
 import re
@@ -152,10 +153,10 @@ def _probe_writable(out: Path):
 
 def _probe_writable_file(path: Path, what: str) -> None:
     """Pre-flight for an output file: its folder takes a new file (probe created and removed);
-    exit 3 naming ``path`` otherwise, before any computation."""
+    an OSError (exit 3) naming ``path`` otherwise, before any computation."""
     path = Path(path)
     if path.is_dir():
-        raise CliError(f"cannot write {what} {path}: is a directory", EXIT_IO)
+        raise OSError(errno.EISDIR, f"cannot write {what} {path}: is a directory")
     probe = path.parent / f".{path.name[:100]}.probe-{os.getpid()}"
     try:
         path.parent.mkdir(parents=True, exist_ok=True)   # as the writer will
@@ -163,7 +164,7 @@ def _probe_writable_file(path: Path, what: str) -> None:
             fh.write(b"ok")
         probe.unlink()
     except OSError as exc:
-        raise CliError(f"cannot write {what} {path}: {exc.strerror or exc}", EXIT_IO) from None
+        raise OSError(exc.errno, f"cannot write {what} {path}: {exc.strerror or exc}") from None
 
 
 def _num(v, fmt: str) -> str:
@@ -525,7 +526,9 @@ def _main(argv) -> int:
         except OSError as exc:
             if args.debug:
                 raise
-            print(f"jaxsync: I/O error: {_one_line(exc)}", file=sys.stderr)
+            what = (exc.strerror + (f": {exc.filename}" if exc.filename else "")
+                    if exc.strerror else str(exc))
+            print(f"jaxsync: I/O error: {_one_line(what)}", file=sys.stderr)
             return EXIT_IO
         except MemoryError:
             if args.debug:

@@ -190,8 +190,8 @@ def test_unwritable_json_exits_3(capsys, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     rc, out, err, _ = run_bounds(capsys, json_path=blocker / "r.json")
-    assert rc == 3 and "I/O error" in err
-    assert "mu1*" in out                                  # the text report came first
+    assert rc == 3 and "I/O error" in err and str(blocker / "r.json") in err
+    assert "mu1*" not in out              # refused before computing (pre-flight of --json)
 
 
 def test_sufficiency_smoke_margin_positive_converges():

@@ -128,7 +128,7 @@ def test_huge_representable_gain_is_contained(tmp_path, capsys):
     is not ok, and every number it prints is a number."""
     out = tmp_path / "o"
     rc = main(["run", str(ROOT / "configs" / "pelican_pair.yaml"), "gains.mu2=1.0e+50",
-               "simulation.T=0.02", "-o", str(out), "--no-figure"])
+               "simulation.T=0.02", "verdict.window=0.01", "-o", str(out), "--no-figure"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     s = json.loads((out / "summary.json").read_text())

@@ -602,12 +602,14 @@ def test_a_peers_stop_stops_this_process_between_chunks(tmp_path, monkeypatch, f
 def test_c14_one_compile_padded_last_chunk_and_confirmations(ref):
     compiles = [m for m in ref.log if m.startswith("Compiling jit(element)")]
     finished = [m for m in ref.log if m.startswith("Finished XLA compilation of jit(element)")]
-    # 6 chunks (5 x 7 rows and a last one of 1 row, padded to 7) and confirmation batches
-    # with other substep counts (mu2 = 1e5 and 4e6 rows): one lowering and one compilation
-    # (a persistent-cache hit or not) for the whole sweep.
+    # 6 chunks (5 x 7 rows and a last one of 1 row, each padded to the compiled batch of 8
+    # rows, engine.padded_batch) and confirmation batches with other substep counts (mu2 = 1e5
+    # and 4e6 rows): one lowering and one compilation (a persistent-cache hit or not) for the
+    # whole sweep.
     assert len(compiles) == 1, compiles
     assert len(finished) == 1, finished
-    assert "[7,2]" in compiles[0]                              # (chunk, n_axes) swept values
+    assert E.padded_batch(REF_CHUNK, 1, 8) == 8
+    assert "[8,2]" in compiles[0]                              # (batch, n_axes) swept values
     r = ref.arrays
     assert r["confirmed"].sum() > 0 and set(np.unique(r["substeps"])) > {1}
     # padded rows never appear: the dataset has exactly the grid, the last chunk file the
