@@ -5,7 +5,7 @@ Trajectory-steps per second (= trajectories x 5000 / run seconds) at batch 1, 10
 
 - jaxsync engine kernel: ``jaxsync.sweep.engine.make_chunk_program`` + ``_call`` + ``_rates``,
   the sweep's production path (jit(shard_map(vmap(element))): per element the IC sampler,
-  ``simulate`` (the unrolled kernel) with its online metrics, the result fields copied to the
+  ``simulate`` (the component kernel) with its online metrics, the result fields copied to the
   host; and the per-row closed-loop rate program (jacfwd + spectral radius)), on the quickstart-like problem built from
   ``configs/pelican_pair.yaml`` with friction off (T = 5 s, dt = 1 ms, 1 substep, mu2 swept per
   element); rule-v2 confirmation runs are not part of it. Run with one host device per core

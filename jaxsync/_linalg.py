@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["spd_solve", "inertia_ok", "inv_diag_dominant", "spectral_radius"]
+__all__ = ["spd_solve", "unrolled_spd_solve", "inertia_ok", "inv_diag_dominant", "spectral_radius"]
 
 #: det(M)/trace(M)^n below this counts as a singular inertia matrix (SINGULAR_INERTIA): the
 #: smallest eigenvalue relative to the scale of M is then below ~1e-12, so M^-1 loses all digits.
@@ -29,11 +29,36 @@ def spd_solve(M, b):
     return _cholesky_solve(M, b)
 
 
+def unrolled_spd_solve(M, b):
+    """M^-1 b for one SPD M given by components (anything indexable as M[i][j]: nested lists or
+    a tile, see jaxsync/backend.py) and b (n components): closed form for n <= 2, unrolled
+    Cholesky M = L L^T and two triangular solves otherwise. Returns a list of n components."""
+    n = len(b)
+    if n == 1:
+        return [b[0] / M[0][0]]
+    if n == 2:
+        m00, m01, m11 = M[0][0], M[0][1], M[1][1]
+        det = m00 * m11 - m01 * m01
+        return [(m11 * b[0] - m01 * b[1]) / det, (m00 * b[1] - m01 * b[0]) / det]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        L[j][j] = jnp.sqrt(M[j][j] - sum(L[j][k] * L[j][k] for k in range(j)))
+        for i in range(j + 1, n):
+            L[i][j] = (M[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    z = [None] * n
+    for i in range(n):
+        z[i] = (b[i] - sum(L[i][k] * z[k] for k in range(i))) / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (z[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return x
+
+
 def _cholesky_solve(M, b):
-    """Unrolled Cholesky M = L L^T and two triangular solves (n static and small): the
-    component-form solve of jaxsync.unrolled on the entries of M and b."""
-    from .unrolled import _solve, split
-    return jnp.stack(_solve(split(M), split(b)))
+    """Unrolled Cholesky on the entries of M (n, n) and b (n,) (n static and small)."""
+    n = M.shape[-1]
+    return jnp.stack(unrolled_spd_solve([[M[i, j] for j in range(n)] for i in range(n)],
+                                        [b[i] for i in range(n)]))
 
 
 def inv_diag_dominant(A):

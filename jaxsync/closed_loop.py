@@ -1,128 +1,200 @@
-"""Closed-loop vector fields: plant (1)/(2) with the full-state controller (4)-(6) or the
-estimated-state controller (14)-(16), (47) and observer (19), in the step order of THEORY §4.2.
+"""The closed loop, written once: plant (1)/(2) with the estimated-state controller (14)-(16),
+(47) and observer (19), or with the full-state controller (4)-(6).
 
-``field(t, state, ctx) -> (d state/dt, aux)``: one team, one gain set. ``ctx`` carries what is
-constant over a run: the problem, the gains and the factored coupling matrix.
+Each field is a sequence of named stages in the paper's order (docs/equations.md, "One field
+evaluation") written in array notation against a backend ``ops`` (jaxsync/backend.py):
+
+- ``ops = ARRAY``: values are (p, n) jnp arrays; the state is a :class:`~jaxsync.types.State`.
+- ``ops = COMPONENT``: values are tiles of 0-d arrays; the state is a tuple (q, q_dot, q_hat,
+  v_hat) of p x n nested lists. This is the kernel that ``simulate`` and the sweep engine run.
+
+``field(t, Y, ctx) -> (dY/dt, aux)`` is one team, one gain set; ``ctx`` (:func:`make_context`)
+holds what is constant over a run, stored the way the backend reads it.
 """
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from functools import partial
+from typing import Any
 
-import jax
 import jax.numpy as jnp
 
-from ._linalg import inertia_ok
-from .control import (estimated_references, sync_error, team_coriolis, team_friction,
-                      team_solve, team_terms)
-from .coupling import coupling_difference, coupling_matrix_inverse
-from .observer import lemma2_rhs, observer_acceleration
-from .types import Gains, Problem, State
+from .backend import ARRAY, COMPONENT
+from .control import estimated_references, estimated_torque, sync_error
+from .coupling import coupling_matrix_inverse
+from .observer import lemma2_rhs, observer_position_rate
+from .types import Disturbance, Friction, pytree_dataclass, static_field
 
-__all__ = ["Context", "make_context", "estimated_state_field", "full_state_field", "FIELDS",
-           "disturbance_torque"]
-
-
-class Context(NamedTuple):
-    """Per-run constants: problem (plant, model, q_d, disturbance), gains and (M_c^(l))^-1."""
-
-    problem: Problem
-    gains: Gains
-    M_c_inv: Any  # (n, p, p)
+__all__ = ["Context", "make_context", "estimated_state", "full_state", "estimated_state_field",
+           "full_state_field", "FIELDS", "KERNELS", "flat_field", "disturbance_torque"]
 
 
-def make_context(problem: Problem, gains: Gains) -> Context:
-    """Factor M_c once per gain set (pitfall 18: constant, non-symmetric)."""
-    return Context(problem, gains, coupling_matrix_inverse(gains.K))
+@pytree_dataclass
+class Context:
+    """Per-run constants, each leaf stored by ``backend.pack`` (arrays, or split lists for the
+    component kernel). Shapes as arrays: K (p, p, n) coupling gains K_ij, Kbar (p, n) sum_j
+    K_ij, M_c_inv (n, p, p) the inverted coupling matrix (12), K_p, K_d (p,), mu1, mu2,
+    fc (friction compensation switch of (47)) (); plant_fr, model_fr Friction leaves (p, n);
+    dist Disturbance leaves (p, n). plant, model: Teams (robot terms are evaluated through the
+    backend); trajectory: q_d(t)."""
+
+    K: Any
+    Kbar: Any
+    M_c_inv: Any
+    K_p: Any
+    K_d: Any
+    mu1: Any
+    mu2: Any
+    fc: Any
+    plant_fr: Any
+    model_fr: Any
+    dist: Any
+    plant: Any
+    model: Any
+    trajectory: Any
+    exact_model: bool = static_field(default=False)
+    plant_frictionless: bool = static_field(default=False)
+    model_frictionless: bool = static_field(default=False)
 
 
-def disturbance_torque(dist, t):
+def _pack_fields(ops, obj, cls):
+    return cls(**{f: ops.pack(getattr(obj, f)) for f in cls.__dataclass_fields__})
+
+
+def make_context(problem, gains, ops=ARRAY, M_c_inv=None) -> Context:
+    """The run's constants for backend ``ops``. M_c is constant (it depends on K only), so it is
+    inverted once here, never per step (docs/equations.md, Lemma 2)."""
+    if M_c_inv is None:
+        M_c_inv = coupling_matrix_inverse(gains.K)
+    K = ops.pack(gains.K)
+    return Context(K=K, Kbar=ops.coupling_sums(K), M_c_inv=ops.pack(M_c_inv),
+                   K_p=ops.pack(gains.K_p), K_d=ops.pack(gains.K_d), mu1=ops.pack(gains.mu1),
+                   mu2=ops.pack(gains.mu2), fc=ops.pack(gains.friction_comp),
+                   plant_fr=_pack_fields(ops, problem.plant.friction, Friction),
+                   model_fr=_pack_fields(ops, problem.model.friction, Friction),
+                   dist=_pack_fields(ops, problem.disturbance, Disturbance),
+                   plant=problem.plant, model=problem.model, trajectory=problem.trajectory,
+                   exact_model=problem.exact_model,
+                   plant_frictionless=problem.plant.frictionless,
+                   model_frictionless=problem.model.frictionless)
+
+
+class ContextView:
+    """The context's leaves as backend values (tiles or arrays), read once per evaluation."""
+
+    def __init__(self, ops, c: Context):
+        v = ops.view
+        self.K, self.Kbar, self.M_c_inv = v(c.K), v(c.Kbar), v(c.M_c_inv)
+        self.K_p, self.K_d = v(c.K_p)[:, None], v(c.K_d)[:, None]   # per robot, over joints
+        self.mu1, self.mu2, self.fc = v(c.mu1), v(c.mu2), v(c.fc)
+        self.plant_fr = Friction(**{f: v(getattr(c.plant_fr, f)) for f in Friction.__dataclass_fields__})
+        self.model_fr = Friction(**{f: v(getattr(c.model_fr, f)) for f in Friction.__dataclass_fields__})
+        self.dist = Disturbance(**{f: v(getattr(c.dist, f)) for f in Disturbance.__dataclass_fields__})
+
+
+def disturbance_torque(ops, dist, t):
     """d_i(t) = d0 + amp sin(omega t + phase), (p, n) [N m]."""
-    return dist.d0 + dist.amp * jnp.sin(dist.omega * t + dist.phase)
+    return dist.d0 + dist.amp * ops.sin(dist.omega * t + dist.phase)
 
 
-def _plant_acceleration(plant_terms, plant, y: State, tau_applied, d):
-    """(2): q_ddot = M^-1 [tau + d - C(q, q_dot) q_dot - g - f(q_dot)]."""
-    rhs = tau_applied + d - team_coriolis(plant_terms, y.q_dot, y.q_dot) - plant_terms.g \
-        - team_friction(plant, y.q_dot)
-    return team_solve(plant_terms, rhs)
+def _terms_pair(ops, c: Context, q):
+    """Plant and controller-model terms at the measured q (the same object for an exact model)."""
+    plant_T = ops.terms(c.plant, q)
+    return plant_T, (plant_T if c.exact_model else ops.terms(c.model, q))
 
 
-def _inertia_ok(terms):
-    """All plant inertia matrices numerically SPD (SINGULAR_INERTIA otherwise)."""
-    return jnp.all(jax.vmap(inertia_ok)(terms.M))
+def plant_acceleration(ops, c: Context, plant_T, q_dot, tau_applied, d, plant_fr):
+    """(2): q_ddot = M^-1 [tau + d - C(q, q_dot) q_dot - g - f(q_dot)], (p, n)."""
+    rhs = tau_applied + d - ops.coriolis(plant_T, q_dot, q_dot) - ops.gravity(plant_T)
+    f = ops.friction(plant_fr, q_dot, c.plant_frictionless)
+    if f is not None:
+        rhs = rhs - f
+    return ops.solve(plant_T, rhs)
 
 
-def _terms_pair(problem: Problem, q):
-    plant_terms = team_terms(problem.plant, q)
-    model_terms = plant_terms if problem.exact_model else team_terms(problem.model, q)
-    return plant_terms, model_terms
+def estimated_state(ops, t, Y, c: Context):
+    """Estimated-state closed loop (14)-(16), (19), (47) and plant (2), in the stage order of
+    docs/equations.md. Returns (dY, aux), aux = dict(tau=(p, n) applied torque, x=(p, n)
+    d/dt v_hat, M_ok=() every plant inertia matrix numerically SPD); tau and x untiled."""
+    v = ContextView(ops, c)
+    q, q_dot, q_hat, v_hat = ops.state_in(Y)
+    t_ = ops.scalar(t)
+    q_d, q_dot_d, q_ddot_d = ops.desired(c.trajectory, t)
+    plant_T, model_T = _terms_pair(ops, c, q)
+    # 1. observer error from the MEASURED position (17); position-level errors use q, not q_hat.
+    q_tilde = q - q_hat
+    # 2. synchronisation error s (5), (9).
+    s = sync_error(ops, v, q, q_d)
+    # 3. estimated references (15), (16).
+    q_dot_r, s_dot = estimated_references(ops, v, q_dot_d, v_hat)
+    # 4-5. the algebraic loop of (14)+(19): M_c x = y, x = d/dt v_hat (Lemma 2).
+    x = ops.coupled_solve(v, lemma2_rhs(ops, v, model_T, q_ddot_d, q_tilde, s, s_dot, v_hat))
+    # 6-7. reference acceleration (16) and torque (14), friction compensation (47).
+    tau = estimated_torque(ops, v, model_T, q_ddot_d, x, v_hat, q_dot_r, s_dot, s)
+    f_hat = ops.friction(v.model_fr, v_hat, c.model_frictionless)
+    tau_f = tau if f_hat is None else tau + v.fc * f_hat
+    # 8. observer (19); its d/dt v_hat is x, i.e. it is driven by the frictionless tau.
+    dq_hat = observer_position_rate(v, v_hat, q_tilde)
+    # 9. plant (2) under the applied torque and the disturbance.
+    d = disturbance_torque(ops, v.dist, t_)
+    q_ddot = plant_acceleration(ops, c, plant_T, q_dot, tau_f, d, v.plant_fr)
+    aux = dict(tau=ops.untile(tau_f), x=ops.untile(x), M_ok=ops.inertia_ok(plant_T))
+    return ops.state_out(q_dot, q_ddot, dq_hat, x), aux
 
 
-def estimated_state_field(t, y: State, ctx: Context):
-    """Estimated-state closed loop (14)-(16), (19), (47). Returns (dy, aux) with
-    aux = dict(tau=tau_if (p, n) applied torque, x=d/dt v_hat, M_ok=plant inertia SPD)."""
-    problem, gains, M_c_inv = ctx
-    K = gains.K
-    q_d, q_dot_d, q_ddot_d = problem.trajectory.evaluate(t)
-    plant_terms, model_terms = _terms_pair(problem, y.q)
-    # 1-3: errors and references (position level from the measured q, pitfall 4).
-    q_tilde = y.q - y.q_hat
-    s = sync_error(K, y.q, q_d)
-    q_dot_r_hat, s_dot_hat = estimated_references(K, q_dot_d, y.v_hat)
-    # 4-5: the algebraic loop of (14)+(19) solved as M_c x = y (Lemma 2).
-    rhs = lemma2_rhs(gains, model_terms, q_ddot_d, q_tilde, s, s_dot_hat, y.v_hat)
-    x = observer_acceleration(M_c_inv, rhs)
-    # 6-7: (16) and the torque (14); friction compensation (47) on top.
-    q_ddot_r_hat = q_ddot_d - coupling_difference(K, x)
-    tau = (jnp.einsum("pkj,pj->pk", model_terms.M, q_ddot_r_hat)
-           + team_coriolis(model_terms, y.v_hat, q_dot_r_hat) + model_terms.g
-           - gains.K_d[:, None] * s_dot_hat - gains.K_p[:, None] * s)
-    tau_f = tau + gains.friction_comp * team_friction(problem.model, y.v_hat)
-    # 8: observer, driven by the frictionless tau (pitfall 3): its d/dt v_hat is x.
-    dq_hat = y.v_hat + gains.mu1 * q_tilde
-    # 9: plant.
-    d = disturbance_torque(problem.disturbance, t)
-    q_ddot = _plant_acceleration(plant_terms, problem.plant, y, tau_f, d)
-    return State(q=y.q_dot, q_dot=q_ddot, q_hat=dq_hat, v_hat=x), dict(tau=tau_f, x=x,
-                                                                    M_ok=_inertia_ok(plant_terms))
-
-
-def full_state_field(t, y: State, ctx: Context):
+def full_state(ops, t, Y, c: Context):
     """Full-state synchronisation controller (4)-(6) (+ f(q_dot) compensation as in (47)).
 
-    q_ddot_r contains q_ddot of every robot (a hidden algebraic loop, THEORY §3). With the
-    controller model (M^, C^, g^) and the plant (M, C, g) the loop is the linear system
+    q_ddot_r contains q_ddot of every robot (a hidden algebraic loop, docs/equations.md). With
+    the controller model (M^, C^, g^) and the plant (M, C, g) the loop is the linear system
         M_i q_ddot_i + M^_i (L q_ddot)_i = M^_i q_ddot_d + r_i,   (L x)_i = sum_j K_ij (x_i - x_j)
-    solved jointly (np x np); with an exact model it reduces to M_c q_ddot = y^fs of THEORY §3.
+    solved jointly (np x np); with an exact model it reduces to M_c q_ddot = y^fs.
     The observer states are carried as an exact copy of the plant (d/dt q_hat = q_dot,
-    d/dt v_hat = q_ddot), so their errors keep their initial values (zero by default).
-    """
-    problem, gains, _ = ctx
-    K = gains.K
-    p, n = y.q.shape
-    q_d, q_dot_d, q_ddot_d = problem.trajectory.evaluate(t)
-    plant_terms, model_terms = _terms_pair(problem, y.q)
-    s = sync_error(K, y.q, q_d)
-    q_dot_r = q_dot_d - coupling_difference(K, y.q_dot)
-    s_dot = y.q_dot - q_dot_r
-    d = disturbance_torque(problem.disturbance, t)
-    r = (team_coriolis(model_terms, y.q_dot, q_dot_r) + model_terms.g
-         - gains.K_d[:, None] * s_dot - gains.K_p[:, None] * s
-         + gains.friction_comp * team_friction(problem.model, y.q_dot)
-         + d - team_coriolis(plant_terms, y.q_dot, y.q_dot) - plant_terms.g
-         - team_friction(problem.plant, y.q_dot))
-    # L as (p, p, n): L_ij = delta_ij rowsum_i - K_ij (per joint); A_ij = delta_ij M_i + M^_i L_ij.
-    eye_p = jnp.eye(p, dtype=K.dtype)
-    L = eye_p[:, :, None] * jnp.sum(K, axis=1)[:, None, :] - K
-    A = (eye_p[:, None, :, None] * plant_terms.M[:, :, None, :]
-         + model_terms.M[:, :, None, :] * L[:, None, :, :])          # (p, n, p, n)
-    b = jnp.einsum("pkj,j->pk", model_terms.M, q_ddot_d) + r
-    q_ddot = jnp.linalg.solve(A.reshape(p * n, p * n), b.reshape(p * n)).reshape(p, n)
-    tau = (jnp.einsum("pkj,pj->pk", model_terms.M, q_ddot_d - coupling_difference(K, q_ddot))
-           + r - d + team_coriolis(plant_terms, y.q_dot, y.q_dot) + plant_terms.g
-           + team_friction(problem.plant, y.q_dot))
-    return State(q=y.q_dot, q_dot=q_ddot, q_hat=y.q_dot, v_hat=q_ddot), dict(
-        tau=tau, x=q_ddot, M_ok=_inertia_ok(plant_terms))
+    d/dt v_hat = q_ddot), so their errors keep their initial values (zero by default)."""
+    v = ContextView(ops, c)
+    q, q_dot, _, _ = ops.state_in(Y)
+    t_ = ops.scalar(t)
+    q_d, q_dot_d, q_ddot_d = ops.desired(c.trajectory, t)
+    plant_T, model_T = _terms_pair(ops, c, q)
+    # (5), (6): s and the reference velocity from the measured velocities.
+    s = sync_error(ops, v, q, q_d)
+    q_dot_r = q_dot_d - ops.cdiff(v, q_dot)
+    s_dot = q_dot - q_dot_r
+    d = disturbance_torque(ops, v.dist, t_)
+    f_hat = ops.friction(v.model_fr, q_dot, c.model_frictionless)
+    f = ops.friction(v.plant_fr, q_dot, c.plant_frictionless)
+    C_p = ops.coriolis(plant_T, q_dot, q_dot)
+    # (4) with everything but the M^ q_ddot_r term, plus the plant's own terms of (2).
+    r = (ops.coriolis(model_T, q_dot, q_dot_r) + ops.gravity(model_T) - v.K_d * s_dot
+         - v.K_p * s)
+    if f_hat is not None:
+        r = r + v.fc * f_hat
+    r = r + d - C_p - ops.gravity(plant_T)
+    if f is not None:
+        r = r - f
+    M_hat = ops.mass(model_T)
+    q_ddot_d_p = ops.broadcast_to(q_ddot_d, s.shape)
+    q_ddot = ops.full_state_solve(v, plant_T, model_T, ops.matvec(M_hat, q_ddot_d_p) + r)
+    tau = ops.matvec(M_hat, q_ddot_d - ops.cdiff(v, q_ddot)) + r - d + C_p + ops.gravity(plant_T)
+    if f is not None:
+        tau = tau + f
+    aux = dict(tau=ops.untile(tau), x=ops.untile(q_ddot), M_ok=ops.inertia_ok(plant_T))
+    return ops.state_out(q_dot, q_ddot, q_dot, q_ddot), aux
 
 
+#: the array forms: field(t, State, Context) -> (State, aux)
+estimated_state_field = partial(estimated_state, ARRAY)
+full_state_field = partial(full_state, ARRAY)
 FIELDS = {"observer": estimated_state_field, "full_state": full_state_field}
+#: the component kernels: field(t, (q, q_dot, q_hat, v_hat) lists, Context) -> (lists, aux)
+KERNELS = {"observer": partial(estimated_state, COMPONENT),
+           "full_state": partial(full_state, COMPONENT)}
+
+
+def flat_field(controller: str, t, v, c: Context, p: int, n: int):
+    """The component kernel on a flat state vector v (4 p n,) in the order of
+    jax.flatten_util.ravel_pytree of a State (q, q_dot, q_hat, v_hat, each row-major (p, n));
+    returns the flat derivative. For the Jacobian of the closed loop (step-size rule)."""
+    m = p * n
+    Y = tuple([[v[b * m + i * n + k] for k in range(n)] for i in range(p)] for b in range(4))
+    dY, _ = KERNELS[controller](t, Y, c)
+    return jnp.stack([dY[b][i][k] for b in range(4) for i in range(p) for k in range(n)])

@@ -62,45 +62,44 @@ def pair_indices(p: int):
     return [(i, j) for i in range(p) for j in range(i + 1, p)]
 
 
-def observe(uc, t, Y, tau):
-    """Instantaneous error measures at time t, in component form (Y, tau: p x n lists of the
-    unrolled kernel, uc its UContext). Returns a dict of arrays: SQUARED norms e2 (p,)
-    ||q_i - q_d||^2, e_pair2 (P,) ||q_i - q_j||^2 for i < j, q_tilde2 (p,), z2 (p,) observer
-    errors; tau (p,) max_k |tau_ik|; s_c () ||[s_dot; w; s; q_tilde]|| (34) with
-    w = z - mu1 q_tilde (pitfall 1), s = M_c e and s_dot = M_c e_dot.
+def observe(uc, t, Y, tau, ops=None):
+    """Instantaneous error measures at time t (Y, tau: the kernel's p x n lists, uc its
+    Context), written once in array notation for either backend (jaxsync/backend.py; default
+    the component kernel). Returns a dict of arrays: SQUARED norms e2 (p,) ||q_i - q_d||^2,
+    e_pair2 (P,) ||q_i - q_j||^2 for i < j, q_tilde2 (p,), z2 (p,) observer errors; tau (p,)
+    max_k |tau_ik|; s_c () ||[s_dot; w; s; q_tilde]|| (34) with w = z - mu1 q_tilde (the
+    velocity error of the observer written in the s_c coordinates, docs/equations.md),
+    s = M_c e and s_dot = M_c e_dot.
 
     Peaks are kept of the squares and the square root taken once at the end: sqrt is monotone
     and correctly rounded, so sqrt(max a^2) = max sqrt(a^2) exactly, and the per-step cost is
     one sqrt (for s_c, compared against the tolerance every step)."""
-    from .unrolled import cdiff, split
-    q, q_dot, q_hat, v_hat = Y
-    p, n = len(q), len(q[0])
-    q_d, q_dot_d, _ = (split(a) for a in uc.trajectory.evaluate(t))
-    e = [[q[i][k] - q_d[k] for k in range(n)] for i in range(p)]
-    e_dot = [[q_dot[i][k] - q_dot_d[k] for k in range(n)] for i in range(p)]
-    q_tilde = [[q[i][k] - q_hat[i][k] for k in range(n)] for i in range(p)]
-    z = [[q_dot[i][k] - v_hat[i][k] for k in range(n)] for i in range(p)]
-    sq = lambda row: sum(v * v for v in row)
-    ce, ced = cdiff(uc, e), cdiff(uc, e_dot)
-    total = 0.0
-    for i in range(p):
-        for k in range(n):
-            s_ik = e[i][k] + ce[i][k]
-            sd_ik = e_dot[i][k] + ced[i][k]
-            w_ik = z[i][k] - uc.mu1 * q_tilde[i][k]
-            total = total + sd_ik * sd_ik + w_ik * w_ik + s_ik * s_ik + q_tilde[i][k] * q_tilde[i][k]
-    pairs = pair_indices(p)
-    tau_max = []
-    for i in range(p):
-        m = jnp.abs(tau[i][0])
-        for k in range(1, n):
-            m = jnp.maximum(m, jnp.abs(tau[i][k]))
-        tau_max.append(m)
-    return dict(e2=jnp.stack([sq(e[i]) for i in range(p)]),
-                e_pair2=jnp.stack([sq([q[i][k] - q[j][k] for k in range(n)]) for i, j in pairs]),
-                q_tilde2=jnp.stack([sq(q_tilde[i]) for i in range(p)]),
-                z2=jnp.stack([sq(z[i]) for i in range(p)]),
-                tau=jnp.stack(tau_max), s_c=jnp.sqrt(total))
+    from .backend import COMPONENT
+    ops = COMPONENT if ops is None else ops
+    q, q_dot, q_hat, v_hat = ops.state_in(Y)
+    p = q.shape[0]
+    q_d, q_dot_d, _ = ops.desired(uc.trajectory, t)
+    K = _CouplingView(ops, uc)
+    e = q - q_d
+    e_dot = q_dot - q_dot_d
+    q_tilde = q - q_hat
+    z = q_dot - v_hat
+    s = e + ops.cdiff(K, e)
+    s_dot = e_dot + ops.cdiff(K, e_dot)
+    w = z - ops.view(uc.mu1) * q_tilde
+    rows = ops.stack_rows
+    return dict(e2=rows(ops.sumsq_rows(e)),
+                e_pair2=rows(ops.sumsq_rows(ops.rows(q, pair_indices(p)))),
+                q_tilde2=rows(ops.sumsq_rows(q_tilde)), z2=rows(ops.sumsq_rows(z)),
+                tau=rows(ops.absmax_rows(ops.tile(tau))),
+                s_c=ops.sqrt(ops.sumsq_blocks(s_dot, w, s, q_tilde)))
+
+
+class _CouplingView:
+    """The coupling gains of a Context as backend values (what ops.cdiff reads)."""
+
+    def __init__(self, ops, uc):
+        self.K, self.Kbar = ops.view(uc.K), ops.view(uc.Kbar)
 
 
 class Acc(NamedTuple):

@@ -13,12 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._linalg import spectral_radius
-from .closed_loop import FIELDS, make_context
+from .backend import COMPONENT, split, stack
+from .closed_loop import KERNELS, flat_field, make_context
+from .coupling import coupling_matrix_inverse
 from .integrate import rk4_step
 from .metrics import N_ENV, Thresholds, acc_init, acc_update, envelope_bins, finalize, observe
 from .types import State
-from .unrolled import (flat_field, lists_to_state, make_ucontext, split, stack, state_to_lists,
-                       urk4_step)
 
 __all__ = ["simulate", "simulate_jit", "closed_loop_rate", "state_finite"]
 
@@ -42,20 +42,23 @@ def _bad_blocks(Y, cap):
     return out
 
 
-def _stepper(controller, ctx, uc):
-    """RK4 step in component form: (t, Y, h) -> (Y_next, tau at t (p x n lists), M_ok at t).
-    The estimated-state loop runs the unrolled kernel; the full-state controller (a
-    reference, not swept at scale) wraps the array field."""
-    if controller == "observer":
-        def step(t, Y, h):
-            Y1, aux = urk4_step(t, Y, h, uc)
-            return Y1, aux["tau"], aux["M_ok"]
-        return step
-    field = FIELDS[controller]
+def state_to_lists(y: State):
+    """A State -> the kernel state (q, q_dot, q_hat, v_hat) of p x n lists of 0-d arrays."""
+    return (split(y.q), split(y.q_dot), split(y.q_hat), split(y.v_hat))
+
+
+def lists_to_state(Y) -> State:
+    return State(q=stack(Y[0]), q_dot=stack(Y[1]), q_hat=stack(Y[2]), v_hat=stack(Y[3]))
+
+
+def _stepper(controller, uc):
+    """RK4 step of the component kernel: (t, Y, h) -> (Y_next, tau at t (p x n lists), M_ok
+    at t)."""
+    field = KERNELS[controller]
 
     def step(t, Y, h):
-        y1, aux = rk4_step(field, t, lists_to_state(Y), h, ctx)
-        return state_to_lists(y1), split(aux["tau"]), aux["M_ok"]
+        Y1, aux = rk4_step(field, t, Y, h, uc)
+        return Y1, aux["tau"], aux["M_ok"]
     return step
 
 
@@ -75,9 +78,9 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     A run that blows up (non-finite or |x| > cap) is frozen at its last good state (so it
     cannot poison anything downstream) and its metrics say when and where it failed.
     """
-    ctx = make_context(problem, gains)
-    uc = make_ucontext(problem, gains, ctx.M_c_inv)
-    step = _stepper(controller, ctx, uc)
+    M_c_inv = coupling_matrix_inverse(gains.K)
+    uc = make_context(problem, gains, COMPONENT, M_c_inv)
+    step = _stepper(controller, uc)
     dtype = y0.q.dtype
     dt = jnp.asarray(dt, dtype)
     static_sub = isinstance(substeps, int)
@@ -86,7 +89,7 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     cap = jnp.asarray(thresholds.cap, dtype)
     input_ok = state_finite(y0) & jnp.all(jnp.stack(
         [jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves((gains, problem))]))
-    Mc_ok = jnp.all(jnp.isfinite(ctx.M_c_inv))
+    Mc_ok = jnp.all(jnp.isfinite(M_c_inv))
 
     Y0 = state_to_lists(y0)
     _, tau0, _ = step(jnp.zeros((), dtype), Y0, h)
@@ -176,15 +179,10 @@ def closed_loop_rate(problem, gains, y: State, t, controller="observer"):
     (Gelfand upper estimate, a few percent high; see _linalg.spectral_radius):
     the fastest local time scale, used to choose RK4 substeps (h rho <= 0.5) and to decide
     which runs need finer-step confirmation (rule v2)."""
-    ctx = make_context(problem, gains)
-    flat, unravel = jax.flatten_util.ravel_pytree(y)
-    if controller == "observer":
-        uc = make_ucontext(problem, gains, ctx.M_c_inv)
-        p, n = y.q.shape
-        J = jax.jacfwd(lambda v: flat_field(t, v, uc, p, n))(flat)
-    else:
-        field = FIELDS[controller]
-        J = jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(field(t, unravel(v), ctx)[0])[0])(flat)
+    uc = make_context(problem, gains, COMPONENT)
+    flat, _ = jax.flatten_util.ravel_pytree(y)
+    p, n = y.q.shape
+    J = jax.jacfwd(lambda v: flat_field(controller, t, v, uc, p, n))(flat)
     return spectral_radius(J)
 
 

@@ -8,7 +8,8 @@ from scipy.integrate import solve_ivp
 from scipy.stats import linregress
 
 import helpers as H
-from jaxsync.closed_loop import estimated_state_field, full_state_field, make_context
+from jaxsync.backend import ARRAY
+from jaxsync.closed_loop import ContextView, estimated_state_field, full_state_field, make_context
 from jaxsync.control import team_terms
 from jaxsync.coupling import coupling_difference
 from jaxsync.integrate import RK4_A, RK4_B, RK4_C
@@ -53,8 +54,10 @@ def test_lemma2_literal_observer_reproduces_x(p):
     prob = H.problem(plant=plant, model=model, disturbance=H.zero_disturbance(p))
     y = random_state(p)
     t = jnp.asarray(0.37)
-    dy, aux = estimated_state_field(t, y, make_context(prob, g))
-    _, dv_lit = observer_literal(g, team_terms(model, y.q), y.q - y.q_hat, y.v_hat, aux["tau"])
+    ctx = make_context(prob, g)
+    dy, aux = estimated_state_field(t, y, ctx)
+    _, dv_lit = observer_literal(ARRAY, ContextView(ARRAY, ctx), team_terms(model, y.q),
+                                 y.q - y.q_hat, y.v_hat, aux["tau"])
     np.testing.assert_allclose(dv_lit, aux["x"], rtol=0, atol=ROUNDOFF * float(jnp.max(jnp.abs(aux["x"]))))
     np.testing.assert_allclose(dy.v_hat, aux["x"], rtol=0, atol=0)
 

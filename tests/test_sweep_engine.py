@@ -17,7 +17,7 @@ Cost control (CI: 2 cores, this file <= 4 min): few distinct compiled chunk prog
 
 Bitwise contract: results are bitwise identical across chunk sizes (1, 7, 64) and across
 device counts (1 vs 4), finer-step confirmations included (E1, E2).
-What makes it hold: the sweep kernel is elementwise (jaxsync.unrolled, jaxsync._trig; the
+What makes it hold: the sweep kernel is elementwise (the component backend of jaxsync.backend, jaxsync._trig; the
 spectral-radius estimate sums in a fixed order), so no reduction or matmul whose order XLA
 picks per batch shape is left; and every device runs a batch of at least
 engine.MIN_ROWS_PER_DEVICE = 2 rows, because at one row XLA compiles scalar code that rounds

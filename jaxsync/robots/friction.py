@@ -11,9 +11,11 @@ from ..types import Friction
 __all__ = ["friction_torque", "no_friction", "friction_lipschitz"]
 
 
-def friction_torque(fr: Friction, v):
-    """f(v) = B_v v + B_f1 tanh(w1 v) + B_f2 tanh(w2 v), elementwise; v (n,) [rad/s] -> [N m]."""
-    return fr.B_v * v + fr.B_f1 * jnp.tanh(fr.w1 * v) + fr.B_f2 * jnp.tanh(fr.w2 * v)
+def friction_torque(fr: Friction, v, tanh=jnp.tanh):
+    """f(v) = B_v v + B_f1 tanh(w1 v) + B_f2 tanh(w2 v), elementwise; v (..., n) [rad/s] ->
+    [N m]. The one definition of (3): ``tanh`` is the elementwise tanh of the values' backend
+    (jaxsync/backend.py), jnp.tanh for arrays."""
+    return fr.B_v * v + fr.B_f1 * tanh(fr.w1 * v) + fr.B_f2 * tanh(fr.w2 * v)
 
 
 def no_friction(n: int, dtype=None) -> Friction:

@@ -82,7 +82,7 @@ class Pelican(RobotModel):
         return RobotTerms(M=M, Gamma=Gamma, g=g)
 
     def terms_lists(self, q):
-        """``terms`` in the list form of jaxsync.unrolled (q: list of n 0-d arrays), with the
+        """``terms`` in component form (jaxsync/backend.py; q: list of n 0-d arrays), with the
         structural zeros of Gamma as Python 0.0 so the unrolled contractions skip them."""
         th1, th2, th3, th4, th5 = self.theta()
         s2, c2 = sincos(q[1])

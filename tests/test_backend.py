@@ -1,6 +1,8 @@
-"""The unrolled component-form kernel (jaxsync.unrolled) against the array form of the same
-equations (jaxsync.closed_loop.estimated_state_field): random states, gains, p in {2, 3},
-mismatched models, friction, disturbances, the n = 4 serial chain (Cholesky path)."""
+"""The one definition of the closed loop (jaxsync.closed_loop) evaluated by its two backends
+(jaxsync.backend): the component kernel that simulate and the sweep engine run against the
+array form, for random states, gains, p in {2, 3}, mismatched models, friction,
+disturbances, the n = 4 serial chain (Cholesky path), both controllers. The backends differ
+only in how they contract and sum (einsum vs unrolled sums in a fixed order)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,16 +10,15 @@ import pytest
 
 import helpers as H
 from jaxsync._linalg import inertia_ok
-from jaxsync.closed_loop import estimated_state_field, make_context
+from jaxsync.backend import COMPONENT, _inertia_ok1, split
+from jaxsync.closed_loop import FIELDS, KERNELS, flat_field, make_context
 from jaxsync.integrate import rk4_step
 from jaxsync.robots import cft_standin, no_friction
-from jaxsync.simulate import closed_loop_rate
+from jaxsync.simulate import closed_loop_rate, lists_to_state, state_to_lists
 from jaxsync.trajectory import Sinusoids
 from jaxsync.types import Disturbance, Gains, State, Team
-from jaxsync.unrolled import (flat_field, lists_to_state, make_ucontext, split, state_to_lists,
-                              ufield, urk4_step, _inertia_ok)
 
-#: The two forms evaluate the same expressions with sums in a different order (p > 2 coupling
+#: The two backends evaluate the same expressions with sums in a different order (p > 2 coupling
 #: sums, the unrolled Coriolis contraction): agreement to a few hundred ulps of the largest
 #: component of each output (float64).
 FORM_RTOL = 1e-12
@@ -63,14 +64,16 @@ def _close(a, b):
     np.testing.assert_allclose(a, b, rtol=0, atol=FORM_RTOL * max(1.0, float(np.max(np.abs(b)))))
 
 
+@pytest.mark.parametrize("controller", ["observer", "full_state"])
 @pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(f"{k}{v}" for k, v in c.items()))
-def test_field_and_step_equal_array_form(case):
+def test_field_and_step_equal_array_form(case, controller):
     prob, g, y = _case(**case)
     ctx = make_context(prob, g)
-    uc = make_ucontext(prob, g, ctx.M_c_inv)
+    uc = make_context(prob, g, COMPONENT)
+    field, kernel = FIELDS[controller], KERNELS[controller]
     t = jnp.asarray(0.731)
-    dy, aux = jax.jit(estimated_state_field)(t, y, ctx)
-    dY, uaux = jax.jit(ufield)(t, state_to_lists(y), uc)
+    dy, aux = jax.jit(field)(t, y, ctx)
+    dY, uaux = jax.jit(kernel)(t, state_to_lists(y), uc)
     du = lists_to_state(dY)
     for a, b in zip(jax.tree_util.tree_leaves(du), jax.tree_util.tree_leaves(dy)):
         _close(a, b)
@@ -78,23 +81,24 @@ def test_field_and_step_equal_array_form(case):
     assert bool(uaux["M_ok"]) == bool(aux["M_ok"]) is True
     # one RK4 step, same tableau and arithmetic
     h = jnp.asarray(1e-3)
-    y1, _ = jax.jit(lambda t, y: rk4_step(estimated_state_field, t, y, h, ctx))(t, y)
-    Y1, _ = jax.jit(lambda t, Y: urk4_step(t, Y, h, uc))(t, state_to_lists(y))
+    y1, _ = jax.jit(lambda t, y: rk4_step(field, t, y, h, ctx))(t, y)
+    Y1, _ = jax.jit(lambda t, Y: rk4_step(kernel, t, Y, h, uc))(t, state_to_lists(y))
     for a, b in zip(jax.tree_util.tree_leaves(lists_to_state(Y1)), jax.tree_util.tree_leaves(y1)):
         _close(a, b)
 
 
-def test_flat_field_jacobian_equals_array_jacobian():
+@pytest.mark.parametrize("controller", ["observer", "full_state"])
+def test_flat_field_jacobian_equals_array_jacobian(controller):
     prob, g, y = _case(p=2, friction=True)
     ctx = make_context(prob, g)
-    uc = make_ucontext(prob, g, ctx.M_c_inv)
+    uc = make_context(prob, g, COMPONENT)
     flat, unravel = jax.flatten_util.ravel_pytree(y)
     t = jnp.asarray(0.2)
     Ja = jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(
-        estimated_state_field(t, unravel(v), ctx)[0])[0])(flat)
-    Ju = jax.jacfwd(lambda v: flat_field(t, v, uc, 2, 2))(flat)
+        FIELDS[controller](t, unravel(v), ctx)[0])[0])(flat)
+    Ju = jax.jacfwd(lambda v: flat_field(controller, t, v, uc, 2, 2))(flat)
     _close(Ju, Ja)
-    rho = closed_loop_rate(prob, g, y, t)
+    rho = closed_loop_rate(prob, g, y, t, controller)
     assert np.isfinite(float(rho)) and float(rho) > 0
 
 
@@ -106,7 +110,7 @@ def test_split_stack_roundtrip_and_inertia_check():
     # array form's _linalg.inertia_ok.
     for M in (jnp.eye(2) * 2.0, jnp.array([[1.0, 1.0], [1.0, 1.0]]), jnp.array([[1.0, jnp.nan], [0.0, 1.0]]),
               jnp.eye(4) + 0.1, jnp.diag(jnp.array([1.0, 1.0, 1.0, 1e-20])), -jnp.eye(4)):
-        assert bool(_inertia_ok(split(M))) == bool(inertia_ok(M))
+        assert bool(_inertia_ok1(COMPONENT.tile(split(M)))) == bool(inertia_ok(M))
 
 
 import jax.flatten_util  # noqa: E402
@@ -128,11 +132,11 @@ def test_static_frictionless_and_structural_zeros_change_nothing():
     general = dataclasses.replace(prob, plant=dataclasses.replace(prob.plant, frictionless=False),
                                   model=dataclasses.replace(prob.model, frictionless=False))
     _, g, y = _case(p=2)
-    ctx = make_context(prob, g)
     t = jnp.asarray(0.4)
     Y = state_to_lists(y)
-    d_fast, _ = jax.jit(ufield)(t, Y, make_ucontext(prob, g, ctx.M_c_inv))
-    d_gen, _ = jax.jit(ufield)(t, Y, make_ucontext(general, g, ctx.M_c_inv))
+    kernel = KERNELS["observer"]
+    d_fast, _ = jax.jit(kernel)(t, Y, make_context(prob, g, COMPONENT))
+    d_gen, _ = jax.jit(kernel)(t, Y, make_context(general, g, COMPONENT))
     for a, bb in zip(jax.tree_util.tree_leaves(d_fast), jax.tree_util.tree_leaves(d_gen)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(bb))
     # the Pelican's terms_lists equals its array terms exactly
