@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ._components import solve, split
+
 __all__ = ["spd_solve", "inertia_ok", "inv_diag_dominant", "spectral_radius"]
 
 #: det(M)/trace(M)^n below this counts as a singular inertia matrix (SINGULAR_INERTIA): the
@@ -31,9 +33,8 @@ def spd_solve(M, b):
 
 def _cholesky_solve(M, b):
     """Unrolled Cholesky M = L L^T and two triangular solves (n static and small): the
-    component-form solve of jaxsync.unrolled on the entries of M and b."""
-    from .unrolled import _solve, split
-    return jnp.stack(_solve(split(M), split(b)))
+    component-form solve on the entries of M and b."""
+    return jnp.stack(solve(split(M), split(b)))
 
 
 def inv_diag_dominant(A):

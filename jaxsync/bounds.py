@@ -47,6 +47,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .codes import THM3_VARIANTS as VARIANTS
+from .runtime import json_float as _f
 from .types import pytree_dataclass
 
 __all__ = [
@@ -59,8 +61,6 @@ __all__ = [
     "theorem3_requirements", "theorem3_margin", "relative_margin",
     "bounds_report", "format_bounds_table",
 ]
-
-VARIANTS = ("printed", "corrected", "sign_safe")
 
 #: Binding-condition codes returned by :func:`theorem3_margin` (index into BINDING_NAMES).
 BIND_KP = 0     #: (23) K_p,i > 0
@@ -845,14 +845,6 @@ _theorem3_margin_jit = jax.jit(theorem3_margin, static_argnames=("variant", "gol
 # =================================================================================================
 # 4. Report
 # =================================================================================================
-
-def _f(x):
-    """JSON-safe float: non-finite -> None."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
 
 def _fl(a):
     return [_f(v) for v in np.asarray(a, dtype=np.float64).ravel()]

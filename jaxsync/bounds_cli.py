@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 
 import numpy as np
+
+from .codes import THM3_VARIANT_MEANINGS
+from .runtime import atomic_write, json_float, json_safe
 
 __all__ = ["bounds_for_config", "compute_bounds", "format_bounds_report", "NOTES"]
 
@@ -36,12 +38,6 @@ NOTES = (
     "the bounds are a design tool: they use the CONTROLLER's model team, not the plant",
 )
 
-_VARIANT_DOC = {
-    "printed": "(39)-(41), (43), (44) and the PD term of (25) exactly as printed",
-    "corrected": "printed M_v entries with the dimensionally consistent PD term (THEORY §5.1)",
-    "sign_safe": "conservative signs of THEORY §5.3 GAP 1 + corrected PD term (a heuristic)",
-}
-
 INFEASIBLE = "infeasible"
 
 
@@ -51,53 +47,9 @@ def _err(exc) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-def _num(x):
-    """A finite float, or None (non-finite / missing / not a number)."""
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
-
-
-def _json_safe(obj):
-    """Recursively: numpy scalars/arrays -> Python, non-finite floats -> None."""
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _json_safe(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return _num(obj)
-    if obj is None or isinstance(obj, str):
-        return obj
-    return str(obj)
-
-
-def _atomic_write_text(path: Path, text: str):
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _v(x, fmt="{:.4g}", none=INFEASIBLE, unit=""):
     """A number as text (``unit`` appended), or ``none`` when missing/non-finite."""
-    x = _num(x)
+    x = json_float(x)
     if x is None:
         return none
     ax = abs(x)
@@ -156,7 +108,7 @@ def compute_bounds(cfg, variant: str = "printed", eta0: float = 0.02) -> dict:
                    "controller": cfg.controller.type},
         "notes": list(NOTES),
         "variant": variant,
-        "variant_doc": _VARIANT_DOC[variant],
+        "variant_doc": THM3_VARIANT_MEANINGS[variant],
         "eta0": float(eta0),
         "p": p, "n": int(n),
         "source": {
@@ -214,13 +166,13 @@ def compute_bounds(cfg, variant: str = "printed", eta0: float = 0.02) -> dict:
     rep["summary"] = _summary(rep, gd, eta0)
     rep["errors"] = errors
     rep["seconds"] = round(time.perf_counter() - t0, 3)
-    return _json_safe(rep)
+    return json_safe(rep)
 
 
 def _summary(rep: dict, gd: dict, eta0: float) -> dict:
     """Headline figures with explicit "infeasible" strings instead of None."""
     def val(x):
-        x = _num(x)
+        x = json_float(x)
         return INFEASIBLE if x is None else x
 
     s = {"mu1_given": gd["mu1"], "mu2_given": gd["mu2"], "eta0": float(eta0)}
@@ -297,13 +249,13 @@ def format_bounds_report(rep: dict) -> str:
             f"eta0 -> 0 limit: {_v(s['mu1_inf'], unit='1/s')})",
             f"  mu2* (44) at mu1 = {mu1}, eta0 = {e0}: {_v(s['mu2_star_at_mu1'], unit='1/s^2')};"
             f"  PD term {_v(s['pd_term_at_mu1'], unit='1/s^2')}",
-            f"    -> required: " + (no_mu2 if _num(req) is None else
+            f"    -> required: " + (no_mu2 if json_float(req) is None else
                                     f"mu2 > {_v(req, unit='1/s^2')} (binding: "
                                     f"{s['mu2_binding']})"),
             f"  least-conservative eta0 at mu1 = {mu1}: " + (
                 f"eta0* = {_v(s['eta0_opt'])} -> mu2* = "
                 f"{_v(s['mu2_star_at_eta0_opt'], unit='1/s^2')}"
-                if _num(s["eta0_opt"]) is not None else
+                if json_float(s["eta0_opt"]) is not None else
                 "infeasible (mu1 <= mu1_inf: no eta0 > 0 works)"),
             "  global optimum over (mu1, eta0): mu1 = {}, eta0 = {}, mu2 = {}".format(
                 *(_v(s["global_optimum"][k]) for k in ("mu1", "eta0", "mu2"))),
@@ -350,6 +302,8 @@ def bounds_for_config(cfg, variant: str = "printed", json_path=None, eta0: float
     print(format_bounds_report(rep))
     if json_path is not None:
         text = json.dumps(rep, indent=2, allow_nan=False)
-        _atomic_write_text(Path(json_path), text + "\n")
+        path = Path(json_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, text + "\n")
         print(f"wrote {json_path}")
     return 0

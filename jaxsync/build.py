@@ -234,7 +234,7 @@ def stiffness_estimate(problem: Problem, gains: Gains, y0: State, T: float, cont
     (tanh friction is steepest at zero speed, which a sampled Jacobian can miss)."""
     from .control import team_terms
     from .robots.friction import friction_lipschitz
-    from .simulate import closed_loop_rate
+    from .rate import closed_loop_rate
 
     rate = jax.jit(closed_loop_rate, static_argnames=("controller",))
     rhos = [float(rate(problem, gains, y0, jnp.zeros((), y0.q.dtype), controller=controller))]

@@ -11,27 +11,14 @@ import sys
 import time
 from pathlib import Path
 
-EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_IO = 0, 1, 2, 3
+from .codes import EXIT_INPUT, EXIT_IO, EXIT_OK, EXIT_SIGINT, HEATMAP_COLORS, THM3_VARIANTS
+from .runtime import default_cpu_devices, setup_jax
 
 
 class CliError(Exception):
     def __init__(self, message, code=EXIT_INPUT):
         super().__init__(message)
         self.code = code
-
-
-def _setup_jax():
-    """Precision and the persistent compilation cache, before any computation. The library
-    itself never flips these (DESIGN §4.10)."""
-    import jax
-    jax.config.update("jax_enable_x64", True)
-    cache = os.environ.get("JAXSYNC_CACHE_DIR", str(Path.home() / ".cache" / "jaxsync" / "xla"))
-    try:
-        Path(cache).mkdir(parents=True, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    except OSError:
-        pass  # a cache is an optimisation; never fail a run for it
 
 
 def _probe_writable(out: Path):
@@ -54,7 +41,7 @@ def cmd_run(args) -> int:
         raise CliError(f"output folder {out} already holds a finished run; pass --overwrite to "
                        f"replace it or -o to choose another folder")
     _probe_writable(out)
-    _setup_jax()
+    setup_jax()
     from .runner import run_to_folder
     s = run_to_folder(cfg, out, dump_yaml(cfg), figure=not args.no_figure)
     integ = s["integration"]
@@ -72,21 +59,9 @@ def cmd_run(args) -> int:
 def cmd_bounds(args) -> int:
     from .config import load_run_config
     cfg = load_run_config(args.config, args.overrides)
-    _setup_jax()
+    setup_jax()
     from .bounds_cli import bounds_for_config
     return bounds_for_config(cfg, variant=args.variant, json_path=args.json, eta0=args.eta0)
-
-
-def _default_cpu_devices():
-    """On CPU, XLA runs one host device on about one core: expose one device per core so each
-    chunk is sharded over all of them (issue 4). Must happen before jax is imported; an
-    explicit XLA_FLAGS device count or JAXSYNC_DEVICES wins."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" in flags or "jax" in sys.modules:
-        return
-    n = os.environ.get("JAXSYNC_DEVICES") or str(len(os.sched_getaffinity(0))
-                                                  if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-    os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
 
 
 def _init_distributed(args) -> None:
@@ -155,8 +130,8 @@ def cmd_sweep(args) -> int:
     _probe_writable(out)
     if args.devices:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
-    _default_cpu_devices()
-    _setup_jax()
+    default_cpu_devices()
+    setup_jax()
     if distributed:
         _init_distributed(args)
     from .sweep.engine import run_sweep
@@ -177,8 +152,8 @@ def cmd_radius(args) -> int:
     _probe_writable(out)
     if args.devices:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
-    _default_cpu_devices()
-    _setup_jax()
+    default_cpu_devices()
+    setup_jax()
     from .sweep.radius import run_radius
     return run_radius(cfg, out, r_min=args.r_min, r_max=args.r_max, rtol=args.rtol,
                       max_iter=args.max_iter, chunk_size=args.chunk_size,
@@ -212,7 +187,7 @@ def make_parser():
     b = sub.add_parser("bounds", help="Theorem 3 constants and gain bounds for a configuration")
     b.add_argument("config")
     b.add_argument("overrides", nargs="*")
-    b.add_argument("--variant", choices=("printed", "corrected", "sign_safe"), default="printed")
+    b.add_argument("--variant", choices=THM3_VARIANTS, default=THM3_VARIANTS[0])
     b.add_argument("--eta0", type=float, default=0.02, help="fixed eta0 for the printed mu2* (default 0.02)")
     b.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     b.set_defaults(func=cmd_bounds)
@@ -252,7 +227,7 @@ def make_parser():
     rd.set_defaults(func=cmd_radius)
     pl = sub.add_parser("plot", help="redraw the figures of a finished sweep from results.nc")
     pl.add_argument("run_dir")
-    pl.add_argument("--color", choices=("converged_fraction", "median_decay_rate", "critical_radius"))
+    pl.add_argument("--color", choices=HEATMAP_COLORS)
     pl.add_argument("overrides", nargs="*", help=argparse.SUPPRESS)
     pl.set_defaults(func=cmd_plot)
     return ap
@@ -285,7 +260,7 @@ def main(argv=None) -> int:
         return EXIT_IO
     except KeyboardInterrupt:  # a second Ctrl-C during a sweep, or one outside it
         print("jaxsync: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_SIGINT
 
 
 if __name__ == "__main__":

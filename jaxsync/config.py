@@ -22,6 +22,9 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
+from .codes import (CONTROLLERS, FAMILY_DOF, OBSERVER_STARTS, ROBOT_FAMILY_NAMES, TOPOLOGIES,
+                    TRAJECTORY_KINDS)
+
 __all__ = ["RunConfig", "ConfigError", "load_run_config", "apply_overrides", "to_dict"]
 
 
@@ -38,7 +41,7 @@ def _section(cls, doc):
 @dataclass(frozen=True)
 class RobotsConfig:
     family: str = _f("pelican", "str", "robot model family",
-                     choices=("pelican", "pelican_chain", "cft_standin"))
+                     choices=ROBOT_FAMILY_NAMES)
     count: int = _f(2, "int", "number of robots p (>= 2)", check="min2", max=1000)
     # Per-robot parameter overrides of the family defaults: a mapping name -> scalar applied to
     # all robots, or name -> list of p values (heterogeneous teams).
@@ -62,7 +65,7 @@ class ModelConfig:
 @dataclass(frozen=True)
 class TrajectoryConfig:
     kind: str = _f("pelican_benchmark", "str", "desired trajectory family",
-                   choices=("pelican_benchmark", "sinusoids", "constant"))
+                   choices=TRAJECTORY_KINDS)
     # pelican_benchmark: q_d = (b + c sin(omega t)) (1 - exp(-a t^3)), each (n,)
     b: Optional[list] = _f(None, "array", "pelican_benchmark offset b [rad]", shape=("n",))
     c: Optional[list] = _f(None, "array", "pelican_benchmark amplitude c [rad]", shape=("n",))
@@ -79,7 +82,7 @@ class TrajectoryConfig:
 @dataclass(frozen=True)
 class CouplingConfig:
     topology: str = _f("all_to_all", "str", "coupling graph",
-                       choices=("all_to_all", "ring", "chain", "master_slave", "explicit", "none"))
+                       choices=TOPOLOGIES)
     master: int = _f(0, "int", "master robot index for master_slave", check="nonneg")
     matrix: Optional[list] = _f(None, "array", "explicit K_ij pattern, p x p (or p x p x n), >= 0",
                                 shape=("p", "p", "n"), check="nonneg",
@@ -101,7 +104,7 @@ class GainsConfig:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    type: str = _f("observer", "str", "controller", choices=("observer", "full_state"))
+    type: str = _f("observer", "str", "controller", choices=CONTROLLERS)
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,7 @@ class InitialConfig:
     e_dot0: Any = _f(0.0, "array", "q_dot_i(0) - q_dot_d(0) [rad/s]", shape=("p", "n"))
     observer: str = _f("measured", "str",
                        "observer start: measured (q_hat=q, v_hat=0), exact (q_hat=q, v_hat=q_dot), "
-                       "or explicit (q_tilde0, z0 below)", choices=("measured", "exact", "explicit"))
+                       "or explicit (q_tilde0, z0 below)", choices=OBSERVER_STARTS)
     q_tilde0: Any = _f(0.0, "array", "q(0) - q_hat(0) [rad] (observer: explicit)", shape=("p", "n"))
     z0: Any = _f(0.0, "array", "q_dot(0) - v_hat(0) [rad/s] (observer: explicit)", shape=("p", "n"))
 
@@ -177,13 +180,9 @@ from typing import Callable, Iterable, Mapping, Sequence
 
 from . import _yaml
 
-__all__ += ["validate", "dump_yaml", "register_rules", "FAMILY_DOF", "RobotsConfig",
+__all__ += ["validate", "dump_yaml", "register_rules", "RobotsConfig",
             "ModelConfig", "TrajectoryConfig", "CouplingConfig", "GainsConfig", "ControllerConfig",
             "DisturbanceConfig", "InitialConfig", "SimulationConfig", "VerdictConfig"]
-
-#: Degrees of freedom n of each robot family (the model's dof). Kept here, not imported from
-#: ``jaxsync.robots``, so that config stays free of jax.
-FAMILY_DOF = {"pelican": 2, "pelican_chain": 2, "cft_standin": 4}
 
 #: T/dt must be an integer within this relative tolerance (the fixed-step grid must end at T);
 #: 1e-9 absorbs binary rounding of decimal steps such as 10 / 0.001 = 10000.000000000002.
@@ -742,9 +741,6 @@ def validate(cls, data, path: str = ""):
 
 
 # --- RunConfig's dimensions and cross-field rules --------------------------------------------
-
-assert set(FAMILY_DOF) == set(dataclasses.fields(RobotsConfig)[0].metadata["choices"])
-
 
 def _run_dims(tree: dict) -> dict:
     return {"p": tree["robots"]["count"], "n": FAMILY_DOF[tree["robots"]["family"]]}

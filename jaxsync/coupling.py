@@ -13,11 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._linalg import inv_diag_dominant
+from .codes import TOPOLOGIES
 
 __all__ = ["topology_pattern", "coupling_gains", "coupling_difference", "coupling_matrix",
-           "coupling_matrix_inverse", "solve_coupled", "TOPOLOGIES"]
-
-TOPOLOGIES = ("all_to_all", "ring", "chain", "master_slave", "explicit", "none")
+           "coupling_matrix_inverse", "solve_coupled"]
 
 
 def topology_pattern(topology: str, p: int, master: int = 0, matrix=None) -> np.ndarray:

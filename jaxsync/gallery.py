@@ -18,9 +18,10 @@ GALLERY = ROOT / "sweeps" / "gallery"
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     work = Path(argv[0]) if argv else Path("runs") / "gallery"
-    from .cli import _default_cpu_devices, _setup_jax, main as cli_main
-    _default_cpu_devices()
-    _setup_jax()
+    from .runtime import default_cpu_devices, setup_jax
+    default_cpu_devices()
+    setup_jax()
+    from .cli import main as cli_main
     GALLERY.mkdir(parents=True, exist_ok=True)
     numbers = {}
 
@@ -36,13 +37,16 @@ def main(argv=None) -> int:
                                  "outside_thm3_gain_points": int(ds["outside_thm3"].sum()),
                                  "gain_points": int(ds["outside_thm3"].size)}
 
-    from .sweep.radius import radius_study
+    from .sweep.radius import critical_radius_sweep, draw_figures
+    from .sweep.spec import load_sweep_config
     rs = work / "radius_scaling"
-    res = radius_study(ROOT / "sweeps" / "radius_scaling.yaml", rs)
-    figs = sorted((rs / "figures").glob("*.png"))
+    cfg = load_sweep_config(ROOT / "sweeps" / "radius_scaling.yaml")
+    res = critical_radius_sweep(cfg, rs)
+    print(res.table(), file=sys.stderr, flush=True)
+    figs = sorted(p for p in draw_figures(res, rs, cfg) if p.suffix == ".png")
     if figs:
         shutil.copy(figs[0], GALLERY / "radius_scaling.png")
-    numbers["radius_scaling"] = res.summary() if hasattr(res, "summary") else str(res.table())
+    numbers["radius_scaling"] = res.table()
 
     from .paper_fig3 import run_fig3
     f3 = run_fig3(work / "fig3")

@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
+from .codes import Status
 from .integrate import ACCURACY_LIMIT
-from .metrics import Status
 
 __all__ = ["needs_confirmation", "confirmation_substeps", "rule_v2", "METRIC_RTOL"]
 

@@ -17,28 +17,17 @@ Classification follows THEORY §8 (3) and RELIABILITY §3:
 """
 from __future__ import annotations
 
-import enum
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._components import cdiff, split
+from .codes import Status
+
 __all__ = ["Status", "Thresholds", "Acc", "observe", "acc_init", "acc_update", "finalize",
            "envelope_bins", "N_ENV", "GROWTH_CAP", "pair_indices"]
-
-
-class Status(enum.IntEnum):
-    CONVERGED = 0
-    BOUNDED = 1
-    DIVERGED = 2
-    INTEGRATOR_UNSTABLE = 3
-    UNDER_RESOLVED = 4
-    UNDECIDED = 5
-    SINGULAR_INERTIA = 6
-    SINGULAR_COUPLING = 7
-    NONFINITE_INPUT = 8
-    NOT_RUN = 255
 
 
 #: sup ||s_c|| above GROWTH_CAP * max(1, ||s_c(0)||) is treated like a blow-up (THEORY §8 (i)).
@@ -72,7 +61,6 @@ def observe(uc, t, Y, tau):
     Peaks are kept of the squares and the square root taken once at the end: sqrt is monotone
     and correctly rounded, so sqrt(max a^2) = max sqrt(a^2) exactly, and the per-step cost is
     one sqrt (for s_c, compared against the tolerance every step)."""
-    from .unrolled import cdiff, split
     q, q_dot, q_hat, v_hat = Y
     p, n = len(q), len(q[0])
     q_d, q_dot_d, _ = (split(a) for a in uc.trajectory.evaluate(t))

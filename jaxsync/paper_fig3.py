@@ -213,9 +213,9 @@ def main(argv=None) -> int:
     ap.add_argument("overrides", nargs="*", help="a.b=value overrides applied to both runs")
     ap.add_argument("--joint", type=int, default=1, help="joint to plot, 1-based (default 1)")
     args = ap.parse_args(argv)
-    from .cli import _setup_jax
     from .config import ConfigError
-    _setup_jax()
+    from .runtime import setup_jax
+    setup_jax()
     try:
         r = run_fig3(args.out_dir, args.overrides, joint=args.joint - 1)
     except ConfigError as exc:

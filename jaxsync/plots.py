@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .codes import STATUS_GROUPS, Status
+
 __all__ = ["time_plot", "heatmap", "radius_scaling_plot", "plot_run_dir", "PlotResult",
            "status_counts", "zero_contour", "axis_label", "AXIS_LABELS", "COLOR_LABELS"]
 
@@ -66,13 +68,6 @@ def time_plot(tr: dict, stem: Path, title: str = "", joint: int = 0, robots=(0, 
 # =================================================================================================
 # Heatmaps of a sweep (results.nc, layout in jaxsync/sweep/__init__.py) with the Theorem 3 boundary
 # =================================================================================================
-
-#: Status codes, mirrored from :class:`jaxsync.metrics.Status` (that module imports jax and plots
-#: stand apart; tests/test_plots.py checks that the two agree).
-ST_CONVERGED, ST_BOUNDED, ST_DIVERGED = 0, 1, 2
-ST_INTEGRATOR_UNSTABLE, ST_UNDER_RESOLVED, ST_UNDECIDED = 3, 4, 5
-ST_SINGULAR_INERTIA, ST_SINGULAR_COUPLING, ST_NONFINITE_INPUT = 6, 7, 8
-ST_NOT_RUN = 255
 
 #: Axis labels with units, keyed by the sweep's dim (short axis) name. Unknown dims fall back to
 #: the name itself.
@@ -204,7 +199,7 @@ def _normalise_status(values) -> np.ndarray:
     negatives wrap back, NaN (a masked fill) counts as NOT_RUN."""
     arr = np.asarray(values)
     if arr.dtype.kind == "f":
-        arr = np.where(np.isfinite(arr), arr, ST_NOT_RUN)
+        arr = np.where(np.isfinite(arr), arr, int(Status.NOT_RUN))
     arr = arr.astype(np.int64)
     return np.where(arr < 0, arr + 256, arr)
 
@@ -215,17 +210,10 @@ def status_counts(status, axis=-1) -> dict:
     UNDER_RESOLVED), undecided, invalid (SINGULAR_*, NONFINITE_INPUT), not_run, other (unknown
     codes). Returns a dict of int arrays."""
     s = _normalise_status(status)
-    known = (ST_CONVERGED, ST_BOUNDED, ST_DIVERGED, ST_INTEGRATOR_UNSTABLE, ST_UNDER_RESOLVED,
-             ST_UNDECIDED, ST_SINGULAR_INERTIA, ST_SINGULAR_COUPLING, ST_NONFINITE_INPUT,
-             ST_NOT_RUN)
     c = lambda m: np.sum(m, axis=axis).astype(np.int64)  # noqa: E731
-    return dict(
-        converged=c(s == ST_CONVERGED), bounded=c(s == ST_BOUNDED), diverged=c(s == ST_DIVERGED),
-        unstable=c((s == ST_INTEGRATOR_UNSTABLE) | (s == ST_UNDER_RESOLVED)),
-        undecided=c(s == ST_UNDECIDED),
-        invalid=c((s == ST_SINGULAR_INERTIA) | (s == ST_SINGULAR_COUPLING)
-                  | (s == ST_NONFINITE_INPUT)),
-        not_run=c(s == ST_NOT_RUN), other=c(~np.isin(s, known)))
+    out = {name: c(np.isin(s, [int(x) for x in codes])) for name, codes in STATUS_GROUPS.items()}
+    out["other"] = c(~np.isin(s, [int(x) for x in Status]))
+    return out
 
 
 _EXCLUDED = ("unstable", "undecided", "invalid", "not_run", "other")
@@ -336,7 +324,7 @@ def _cell_stats(sub, x, y, color):
             raise ValueError("color='median_decay_rate' needs status and decay_rate variables")
         st = _normalise_status(_ordered(sub["status"], (y, x, "ic")).values)
         rate = np.asarray(_ordered(sub["decay_rate"], (y, x, "ic")).values, dtype=float)
-        use = (st == ST_CONVERGED) & np.isfinite(rate)
+        use = (st == Status.CONVERGED) & np.isfinite(rate)
         r = np.where(use, rate, np.nan)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN cells -> NaN, masked

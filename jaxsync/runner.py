@@ -5,17 +5,17 @@ Orchestration only: config -> build -> simulate (+ rule-v2 confirmation when nee
 from __future__ import annotations
 
 import json
-import math
-import os
 from pathlib import Path
 
 import numpy as np
 
 from .build import Built, build
+from .codes import Status
 from .config import RunConfig
 from .integrate import ACCURACY_LIMIT, STABILITY_LIMIT
 from .labels import confirmation_substeps, needs_confirmation, rule_v2
-from .metrics import Status, pair_indices
+from .metrics import pair_indices
+from .runtime import atomic_write, json_float
 
 __all__ = ["simulate_built", "run_to_folder", "summarize"]
 
@@ -34,8 +34,8 @@ def simulate_built(b: Built, substeps: int | None = None, record: bool = True):
 
 
 def _f(x):
-    x = float(x)
-    return x if math.isfinite(x) else (None if math.isnan(x) else ("inf" if x > 0 else "-inf"))
+    """A summary number: NaN -> None, +-inf -> "inf"/"-inf" (e.g. a blow-up's rate)."""
+    return json_float(x, inf_as_text=True)
 
 
 def summarize(b: Built, m: dict, confirmation: dict | None) -> dict:
@@ -109,27 +109,18 @@ def run_built(b: Built):
     return m, tr, confirmation
 
 
-def _atomic_write(path: Path, data: bytes):
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = True) -> dict:
     b = build(cfg)
     m, tr, conf = run_built(b)
     summary = summarize(b, m, conf)
     summary["name"] = cfg.name
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "resolved_config.yaml", resolved_yaml.encode())
+    atomic_write(out / "resolved_config.yaml", resolved_yaml.encode())
     import io
     buf = io.BytesIO()
     np.savez(buf, **tr, axes=np.array("time, robot, joint"))
-    _atomic_write(out / "trajectory.npz", buf.getvalue())
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
+    atomic_write(out / "trajectory.npz", buf.getvalue())
+    atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
     if figure:
         from .plots import time_plot
         time_plot(tr, out / "figure", title=cfg.name, joint=0)

@@ -12,15 +12,13 @@ import jax.numpy as jnp
 
 import numpy as np
 
-from ._linalg import spectral_radius
 from .closed_loop import FIELDS, make_context
 from .integrate import rk4_step
 from .metrics import N_ENV, Thresholds, acc_init, acc_update, envelope_bins, finalize, observe
 from .types import State
-from .unrolled import (flat_field, lists_to_state, make_ucontext, split, stack, state_to_lists,
-                       urk4_step)
+from .unrolled import lists_to_state, make_ucontext, split, stack, state_to_lists, urk4_step
 
-__all__ = ["simulate", "simulate_jit", "closed_loop_rate", "state_finite"]
+__all__ = ["simulate", "simulate_jit", "state_finite"]
 
 
 def state_finite(y: State):
@@ -169,23 +167,3 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
 
 simulate_jit = jax.jit(simulate, static_argnames=("controller", "n_steps", "substeps",
                                                  "record_every"))
-
-
-def closed_loop_rate(problem, gains, y: State, t, controller="observer"):
-    """Spectral radius rho [1/s] of the Jacobian of the closed-loop vector field at (t, y)
-    (Gelfand upper estimate, a few percent high; see _linalg.spectral_radius):
-    the fastest local time scale, used to choose RK4 substeps (h rho <= 0.5) and to decide
-    which runs need finer-step confirmation (rule v2)."""
-    ctx = make_context(problem, gains)
-    flat, unravel = jax.flatten_util.ravel_pytree(y)
-    if controller == "observer":
-        uc = make_ucontext(problem, gains, ctx.M_c_inv)
-        p, n = y.q.shape
-        J = jax.jacfwd(lambda v: flat_field(t, v, uc, p, n))(flat)
-    else:
-        field = FIELDS[controller]
-        J = jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(field(t, unravel(v), ctx)[0])[0])(flat)
-    return spectral_radius(J)
-
-
-import jax.flatten_util  # noqa: E402  (used above; imported here to keep the header short)

@@ -25,27 +25,13 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._components import cdiff, solve as _solve, split, stack
 from ._linalg import SINGULAR_RTOL
 from .integrate import rk4_step
 from .types import State, pytree_dataclass, static_field
 
 __all__ = ["split", "stack", "UContext", "make_ucontext", "ufield", "state_to_lists",
            "lists_to_state", "urk4_step", "team_terms_lists", "cdiff", "flat_field"]
-
-
-def split(a):
-    """An array of static shape -> nested lists of 0-d arrays (a 0-d array stays itself)."""
-    a = jnp.asarray(a)
-    if a.ndim == 0:
-        return a
-    return [split(a[i]) for i in range(a.shape[0])]
-
-
-def stack(lst):
-    """Inverse of :func:`split`."""
-    if isinstance(lst, (list, tuple)):
-        return jnp.stack([stack(x) for x in lst])
-    return lst
 
 
 def state_to_lists(y: State):
@@ -136,13 +122,6 @@ def make_ucontext(problem, gains, M_c_inv) -> UContext:
 
 
 # ----------------------------------------------------------------- the pieces, per component
-def cdiff(c: UContext, x):
-    """sum_{j != i} K_ij (x_i - x_j) = Kbar_i x_i - sum_j K_ij x_j (coupling_difference)."""
-    p, n = len(x), len(x[0])
-    return [[c.Kbar[i][l] * x[i][l] - sum(c.K[i][j][l] * x[j][l] for j in range(p))
-             for l in range(n)] for i in range(p)]
-
-
 def _coriolis(T: Terms, x, y):
     """C(q, x) y [k] = sum_j sum_l Gamma[k][j][l] x_l y_j   (one robot, lists of n)."""
     n = len(x)
@@ -159,29 +138,6 @@ def _coriolis(T: Terms, x, y):
             acc = row * y[j] if acc is None else acc + row * y[j]
         out.append(acc if acc is not None else 0.0 * x[0])
     return out
-
-
-def _solve(M, b):
-    """M^-1 b for one SPD M (n x n lists), closed form for n = 2, unrolled Cholesky else."""
-    n = len(b)
-    if n == 1:
-        return [b[0] / M[0][0]]
-    if n == 2:
-        m00, m01, m11 = M[0][0], M[0][1], M[1][1]
-        det = m00 * m11 - m01 * m01
-        return [(m11 * b[0] - m01 * b[1]) / det, (m00 * b[1] - m01 * b[0]) / det]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        L[j][j] = jnp.sqrt(M[j][j] - sum(L[j][k] * L[j][k] for k in range(j)))
-        for i in range(j + 1, n):
-            L[i][j] = (M[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    z = [None] * n
-    for i in range(n):
-        z[i] = (b[i] - sum(L[i][k] * z[k] for k in range(i))) / L[i][i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = (z[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
-    return x
 
 
 def _inertia_ok(M):

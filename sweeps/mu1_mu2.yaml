@@ -12,7 +12,7 @@
 # (mu1 = 2000: observer rate ~ 2e3 1/s, so substeps = auto picks several RK4 steps per dt).
 #   jaxsync sweep sweeps/mu1_mu2.yaml -o runs/mu1_mu2
 # Critical-radius version of the same map (min over directions, slower):
-#   python -m jaxsync.sweep.radius sweeps/mu1_mu2.yaml OUT axes.gains.mu1.geomspace=[5,2000,8] \
+#   jaxsync radius sweeps/mu1_mu2.yaml -o OUT axes.gains.mu1.geomspace=[5,2000,8] \
 #       axes.gains.mu2.geomspace=[50,1e6,8]
 name: mu1_mu2
 description: two Pelicans, (mu1, mu2) observer-gain map vs Theorem 3, 8 full-state ICs at radius 0.5

@@ -6,7 +6,7 @@
 # they hold along the path). K_p = 10 and the coupling (1, all-to-all) stay fixed.
 #
 # Run with the bisection driver (not `jaxsync sweep`, which runs the radii as a grid):
-#   python -m jaxsync.sweep.radius sweeps/radius_scaling.yaml OUT --r-max 64 --rtol 0.03
+#   jaxsync radius sweeps/radius_scaling.yaml -o OUT --r-max 64 --rtol 0.03
 # -> OUT/radius.nc and OUT/figures/radius_scaling.{png,pdf} (min_d r_c and 10/50/90 % quantiles
 # over the 8 directions vs s). initial.radii only seed the bracket [4, 8]; r_max = 64 caps the
 # search EXPLICITLY (pass --r-max 64; it is also the driver's default).
@@ -31,7 +31,7 @@
 #  - NOTE the linear path s (K_d, mu1, mu2) leaves Theorem 3's (printed) region for s >= 2
 #    (thm3_margin 0.48, 0.003, -0.41, -0.68, -0.83): mu2* grows faster than mu1 K_d. A path that
 #    stays inside it for s >= 1 needs mu2 ~ s^2.5 (margins -0.001, 0.003, 0.08, 0.21, 0.35):
-#      python -m jaxsync.sweep.radius sweeps/radius_scaling.yaml OUT combine=zip \
+#      jaxsync radius sweeps/radius_scaling.yaml -o OUT combine=zip \
 #        "axes.gains.mu2={list: [2368.8, 6700, 18950.5, 53600, 151603.7]}" --r-max 1024
 #    (6 min) gave min_d r_c = 301 (3 censored), 127, 102, 71, 12.5: the region SHRINKS as the
 #    observer gains outgrow K_d (more peaking; at s = 8 every failing run is UNDER_RESOLVED).

@@ -1,19 +1,14 @@
 """Test-wide settings: float64, strict dtype promotion, the persistent compilation cache.
 
-The library never flips these (DESIGN §4.10); tests and the CLI do.
+The library never flips these; tests and the CLI do (jaxsync.runtime.setup_jax).
 """
-import os
-from pathlib import Path
-
 import jax
 import pytest
 
-jax.config.update("jax_enable_x64", True)
+from jaxsync.runtime import setup_jax
+
+setup_jax()      # float64 and the persistent compilation cache, as the CLI does
 jax.config.update("jax_numpy_dtype_promotion", "strict")
-_cache = os.environ.get("JAXSYNC_CACHE_DIR", str(Path.home() / ".cache" / "jaxsync" / "xla"))
-Path(_cache).mkdir(parents=True, exist_ok=True)
-jax.config.update("jax_compilation_cache_dir", _cache)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 class FakeKeyValueClient:

@@ -18,7 +18,7 @@ from jaxsync.bounds_cli import compute_bounds  # noqa: E402
 from jaxsync.build import build  # noqa: E402
 from jaxsync.cli import main  # noqa: E402
 from jaxsync.config import load_run_config  # noqa: E402
-from jaxsync.metrics import Status  # noqa: E402
+from jaxsync.codes import Status  # noqa: E402
 from jaxsync.robots.pelican import Pelican  # noqa: E402
 from jaxsync.runner import run_built  # noqa: E402
 from jaxsync.trajectory import PelicanBenchmark, velocity_bound  # noqa: E402

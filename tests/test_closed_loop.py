@@ -12,7 +12,7 @@ from jaxsync.closed_loop import estimated_state_field, full_state_field, make_co
 from jaxsync.control import team_terms
 from jaxsync.coupling import coupling_difference
 from jaxsync.integrate import RK4_A, RK4_B, RK4_C
-from jaxsync.metrics import Status
+from jaxsync.codes import Status
 from jaxsync.observer import observer_literal
 from jaxsync.simulate import simulate_jit
 from jaxsync.types import State

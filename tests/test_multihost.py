@@ -11,8 +11,9 @@ import jax
 import numpy as np
 import pytest
 
+from jaxsync.codes import EXIT_INPUT, EXIT_IO
 from jaxsync.sweep import multihost as mh
-from jaxsync.sweep.store import EXIT_INPUT, EXIT_IO, StoreError, SweepStore
+from jaxsync.sweep.store import StoreError, SweepStore
 
 SID = "toy-sweep-0001"
 N, C = 12, 4                   # 3 chunks

@@ -109,15 +109,18 @@ def res2(ds2, tmp_path_factory):
     return plots.heatmap(ds2, tmp_path_factory.mktemp("h") / "hm", "mu1", "mu2")
 
 
-def test_status_codes_mirror_metrics():
-    from jaxsync.metrics import Status
-    assert (plots.ST_CONVERGED, plots.ST_BOUNDED, plots.ST_DIVERGED) == (
-        Status.CONVERGED, Status.BOUNDED, Status.DIVERGED)
-    assert (plots.ST_INTEGRATOR_UNSTABLE, plots.ST_UNDER_RESOLVED, plots.ST_UNDECIDED) == (
-        Status.INTEGRATOR_UNSTABLE, Status.UNDER_RESOLVED, Status.UNDECIDED)
-    assert (plots.ST_SINGULAR_INERTIA, plots.ST_SINGULAR_COUPLING, plots.ST_NONFINITE_INPUT,
-            plots.ST_NOT_RUN) == (Status.SINGULAR_INERTIA, Status.SINGULAR_COUPLING,
-                                  Status.NONFINITE_INPUT, Status.NOT_RUN)
+def test_status_counts_groups_every_code():
+    """status_counts on one of each stored code (uint8 codes 0-8, 255; a netCDF3 store's int8
+    -1 for 255; NaN from a masked fill; an unknown 9): each lands in its documented group."""
+    codes = np.array([[0, 1, 2, 3, 4, 5, 6, 7, 8, 255, 9]], dtype=np.int64)
+    got = plots.status_counts(codes)
+    assert {k: int(v[0]) for k, v in got.items()} == dict(
+        converged=1, bounded=1, diverged=1, unstable=2, undecided=1, invalid=3, not_run=1,
+        other=1)
+    wrapped = plots.status_counts(np.array([[-1, 0]], dtype=np.int8))
+    assert int(wrapped["not_run"][0]) == 1 and int(wrapped["converged"][0]) == 1
+    masked = plots.status_counts(np.array([[np.nan, 1.0]]))
+    assert int(masked["not_run"][0]) == 1 and int(masked["bounded"][0]) == 1
 
 
 def test_plots_imports_no_jax():

@@ -100,7 +100,7 @@ def test_max_iter_and_bad_input():
 
 
 def test_classify_status_mapping():
-    from jaxsync.metrics import Status
+    from jaxsync.codes import Status
     st = np.array([s.value for s in Status], np.uint8)
     conv, unc = classify_status(st)
     conv = dict(zip(Status, conv.tolist()))

@@ -217,6 +217,17 @@ def test_registry_overrides_and_unknown_keys():
             ROBOT_FAMILIES[name](bogus=1.0)
 
 
+def test_family_table_matches_the_models():
+    """codes.FAMILY_DOF (what the config validates shapes with, without building a robot)
+    names exactly the registered families, each with its model's number of joints."""
+    from jaxsync.codes import FAMILY_DOF
+    assert set(FAMILY_DOF) == set(ROBOT_FAMILIES)
+    for name, dof in FAMILY_DOF.items():
+        robot = ROBOT_FAMILIES[name](dtype=jnp.float64)
+        assert robot.n == dof, name
+        assert robot.terms(jnp.zeros(dof)).M.shape == (dof, dof), name
+
+
 def test_cft_standin_friction_shapes():
     # The illustrative friction has one entry per joint and the Stribeck sign convention.
     fr = cft_standin_friction(dtype=jnp.float64)

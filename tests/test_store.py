@@ -1,7 +1,8 @@
 """jaxsync.sweep.store: atomic chunks, resume, kill -9, corruption, lock, disk full, assembly.
 
-RELIABILITY §4 C1-C13, E4, E6. A toy "compute" (numpy, arrays = f(global index)) stands in for
-the engine; the kill tests run it in a subprocess that loads store.py by path (no jax import).
+The store contract of docs/reliability.md. A toy "compute" (numpy, arrays = f(global index))
+stands in for the engine; the kill tests run it in a subprocess that imports the store from
+this checkout (no jax import).
 """
 import errno
 import json
@@ -10,6 +11,7 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -101,11 +103,11 @@ def covered_exactly_once(out, n):
 # ------------------------------------------------------------------------ subprocess runner
 
 RUNNER = TOY_SRC + r'''
-import importlib.util, json, os, resource, sys, time
-spec = importlib.util.spec_from_file_location("_jaxsync_store_under_test", sys.argv[1])
-st = importlib.util.module_from_spec(spec)
-sys.modules[spec.name] = st
-spec.loader.exec_module(st)
+import importlib, json, os, resource, sys, time
+from pathlib import Path
+sys.path.insert(0, str(Path(sys.argv[1]).parents[2]))   # the checkout that holds store.py
+st = importlib.import_module("jaxsync.sweep.store")
+assert "jax" not in sys.modules
 
 out, cs, n, sid, delay, mode = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5], \
     float(sys.argv[6]), sys.argv[7]
@@ -535,16 +537,16 @@ def test_readonly_mid_run_is_exit_3(tmp_path, monkeypatch):
     out = tmp_path / "out"
     s = make(out, 8).open(YAML, CFG, PROV)
     s.write_chunk(0, toy(np.arange(8)))
-    real = st.tempfile.mkstemp
+    real = tempfile.mkstemp
 
     def ro_mkstemp(*a, **kw):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), kw.get("dir"))
-    monkeypatch.setattr(st.tempfile, "mkstemp", ro_mkstemp)
+    monkeypatch.setattr(tempfile, "mkstemp", ro_mkstemp)
     with pytest.raises(StoreError) as ei:
         s.write_chunk(8, toy(np.arange(8, 16)))
     assert ei.value.exit_code == 3 and "cannot write chunk 1 (runs 8..16)" in str(ei.value)
     assert "Read-only file system" in str(ei.value)
-    monkeypatch.setattr(st.tempfile, "mkstemp", real)
+    monkeypatch.setattr(tempfile, "mkstemp", real)
     s.close()
     assert run(out, 8) == 7
     assert_bitwise(load(out), expected())

@@ -54,11 +54,11 @@ import pytest
 
 from jaxsync.build import build
 from jaxsync.cli import main
+from jaxsync.codes import RESULT_FIELDS, Status
 from jaxsync.coupling import topology_pattern
-from jaxsync.metrics import Status
 from jaxsync.sweep import engine as E
 from jaxsync.sweep import spec as S
-from jaxsync.sweep.engine import RESULT_FIELDS, compute_chunk, element_gains, make_chunk_program
+from jaxsync.sweep.engine import compute_chunk, element_gains, make_chunk_program
 from jaxsync.sweep.store import StoreError, SweepStore, open_results, read_manifest
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,6 +18,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from jaxsync.codes import RESULT_FIELDS  # noqa: E402
 from jaxsync.config import ConfigError, apply_overrides, load_run_config  # noqa: E402
 from jaxsync.sweep import spec as S  # noqa: E402
 
@@ -309,11 +310,6 @@ def test_shipped_sweeps_load():
         S.load_sweep_config(other)
 
 
-def test_thm3_variants_match_bounds():
-    from jaxsync import bounds
-    assert S.THM3_VARIANTS == tuple(bounds.VARIANTS)
-
-
 # --- fingerprint and resolved YAML ----------------------------------------------------------
 
 def test_fingerprint_stability_and_sensitivity(tmp_path):
@@ -516,14 +512,14 @@ def test_a9_huge_sweep_refused_fast_without_allocation(tmp_path):
     assert S.n_total(cfg) == 10**9
     assert re.search(r"^sweep has 1000000000 points \(gains\.mu1 1000 x gains\.mu2 1000 x "
                      r"gains\.K_d 1000 x 1 ICs .*est\. "
-                     + re.escape(f"{1e9 * S.RESULT_FIELDS * 8 / 1e9:.3g}")
+                     + re.escape(f"{1e9 * len(RESULT_FIELDS) * 8 / 1e9:.3g}")
                      + r" GB of results vs 40 GB free on .*est\. "
                      + re.escape(f"{1e9 * 2000 / S.THROUGHPUT_STEPS_PER_S / 86400:.2g}")
                      + r" days .*pass --allow-large", msg), msg
     # the estimate itself: Python ints, consistent numbers
     est = S.estimate(cfg, substeps=3)
     assert est["n_total"] == 10**9 and isinstance(est["n_total"], int)
-    assert est["bytes_results"] == 10**9 * S.RESULT_FIELDS * 8
+    assert est["bytes_results"] == 10**9 * len(RESULT_FIELDS) * 8
     assert est["est_seconds"] == pytest.approx(10**9 * 2000 * 3 / S.THROUGHPUT_STEPS_PER_S)
     assert est["bytes_per_chunk"] < 10**7
     # overrides: allow_large, or a higher max_points with enough disk
@@ -545,8 +541,3 @@ def test_a9_disk_space_and_default_free_bytes(tmp_path):
                        r"gains\.mu2\) x 6 ICs"):
         S.check_size(z, max_points=10)
     assert math.isfinite(S.estimate(cfg, 1)["est_seconds"])
-
-
-def test_result_field_count_matches_engine():
-    from jaxsync.sweep.engine import RESULT_FIELDS
-    assert S.RESULT_FIELDS == len(RESULT_FIELDS)

@@ -11,7 +11,7 @@ from jaxsync._linalg import inertia_ok
 from jaxsync.closed_loop import estimated_state_field, make_context
 from jaxsync.integrate import rk4_step
 from jaxsync.robots import cft_standin, no_friction
-from jaxsync.simulate import closed_loop_rate
+from jaxsync.rate import closed_loop_rate
 from jaxsync.trajectory import Sinusoids
 from jaxsync.types import Disturbance, Gains, State, Team
 from jaxsync.unrolled import (flat_field, lists_to_state, make_ucontext, split, state_to_lists,

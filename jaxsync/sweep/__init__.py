@@ -16,7 +16,7 @@ results.nc (xarray Dataset, netCDF3 via scipy):
            single ``point`` dim (zip); plus ``ic``.
   coords   each axis: float values, attrs path (dotted), spacing ('geomspace'|'linspace'|'list');
            ``ic`` int index; ``ic_radius`` (ic) [error-space units].
-  per run  (axes..., ic): status (uint8, see metrics.Status), peak_s_c, final_s_c, s_c0,
+  per run  (axes..., ic): status (uint8, see jaxsync.codes.Status), peak_s_c, final_s_c, s_c0,
            window_max, decay_rate [1/s], ise, peak_tau [N m], final_e [rad], peak_e_pair [rad],
            t_fail [s], last_above [s], h_rho.
   per gain (axes...): thm3_margin, thm3_binding (int8), outside_thm3 (bool).

@@ -23,29 +23,18 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..codes import EXIT_INTERRUPTED, RESULT_FIELDS, Status
 from ..labels import confirmation_substeps, needs_confirmation, rule_v2
-from ..metrics import Status
 
 log = logging.getLogger("jaxsync.sweep")
 
-__all__ = ["SWEEPABLE", "element_gains", "ChunkProgram", "run_sweep", "RESULT_FIELDS",
-           "MAX_CONFIRM_SUBSTEPS"]
+__all__ = ["element_gains", "ChunkProgram", "run_sweep", "MAX_CONFIRM_SUBSTEPS"]
 
-#: gain paths a sweep may vary; gains.scale multiplies K_d, mu1 and mu2 jointly.
-SWEEPABLE = ("gains.K_p", "gains.K_d", "gains.mu1", "gains.mu2", "gains.coupling", "gains.scale")
 #: smallest per-device batch of a chunk program (see _shard_program).
 MIN_ROWS_PER_DEVICE = 2
 #: finer-step confirmations above this many substeps per dt are not run; such elements keep
 #: UNDER_RESOLVED (bounded) or UNDECIDED (blown up) instead of an unconfirmed verdict.
 MAX_CONFIRM_SUBSTEPS = 1024
-#: per-run arrays written to every chunk and to results.nc, with their dtypes.
-RESULT_FIELDS = {
-    "status": np.uint8, "peak_s_c": np.float64, "final_s_c": np.float64, "s_c0": np.float64,
-    "window_max": np.float64, "decay_rate": np.float64, "ise": np.float64,
-    "peak_tau": np.float64, "final_e": np.float64, "peak_e_pair": np.float64,
-    "t_fail": np.float64, "fail_var": np.int8, "last_above": np.float64, "h_rho": np.float64,
-    "raw_status": np.uint8, "confirmed": np.uint8, "substeps": np.int32,
-}
 
 
 def element_gains(base, pattern, values: dict):
@@ -123,7 +112,7 @@ def rate_element(k: dict, gains, xi, *, family: str, controller: str):
     jacfwd, Gelfand estimate), at least the friction time scale; decides confirmations."""
     import jax.numpy as jnp
 
-    from ..simulate import closed_loop_rate
+    from ..rate import closed_loop_rate
     from . import spec as S
     problem = k["problem"]
     y0 = S.state_from_xi(problem.trajectory, xi, family)
@@ -365,7 +354,7 @@ def _choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric):
     import jax.numpy as jnp
 
     from ..integrate import choose_substeps
-    from ..simulate import closed_loop_rate
+    from ..rate import closed_loop_rate
     from . import spec as S
 
     nG = S.n_gain_points(cfg)
@@ -567,7 +556,7 @@ def _run_sweep(cfg, out_dir: Path, *, stop, mh_state, argv=(), chunk_size=None,
         if stop.requested:
             code = stop.exit_code
         elif peer is not None:
-            if peer[1] not in (130, 143):
+            if peer[1] not in EXIT_INTERRUPTED:
                 raise multihost.stopped_error(peer)
             code = peer[1]
         if code:

@@ -115,7 +115,8 @@ def attach_worker(store, out_dir: Path, sweep_id: str, chunk_size: int,
     """A process other than 0: wait until process 0 has opened the folder, check that both run
     the same sweep on the same chunk grid, attach to the store (read its config, write only
     chunks). Raises StoreError (exit 2, or process 0's exit code when it stopped first)."""
-    from .store import EXIT_INPUT, StoreError
+    from ..codes import EXIT_INPUT
+    from .store import StoreError
     client = kv_client()
     if client is not None:
         try:
@@ -139,7 +140,8 @@ def attach_worker(store, out_dir: Path, sweep_id: str, chunk_size: int,
 
 
 def _grid_from_files(store, wait_s: float) -> dict:
-    from .store import EXIT_INPUT, StoreError
+    from ..codes import EXIT_INPUT
+    from .store import StoreError
     deadline = time.monotonic() + wait_s
     cfg_p, prov_p = store.config_path, store.provenance_path
     while not (cfg_p.exists() and prov_p.exists()):
@@ -186,7 +188,8 @@ def wait_for_workers(store, stop, n_proc: int, stream, poll_s: float = 0.5,
     (130/143; the caller prints the resume command); a worker that failed raises its
     StoreError; workers that are all done while chunks stay missing for ``grace_s`` raise
     StoreError (exit 3: the folder is not shared). SIGINT/SIGTERM here stop like anywhere."""
-    from .store import EXIT_IO, StoreError
+    from ..codes import EXIT_INTERRUPTED, EXIT_IO
+    from .store import StoreError
     client = kv_client()
     t_report = time.monotonic()
     t_all_done = None
@@ -203,7 +206,7 @@ def wait_for_workers(store, stop, n_proc: int, stream, poll_s: float = 0.5,
                 return 0
         peer = peer_stopped()
         if peer is not None:
-            if peer[1] in (130, 143):
+            if peer[1] in EXIT_INTERRUPTED:
                 print(f"jaxsync sweep: process {peer[0]} was interrupted", file=stream,
                       flush=True)
                 return peer[1]

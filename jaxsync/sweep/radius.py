@@ -53,16 +53,14 @@ radius.nc (xarray, netCDF3 via scipy):
           substeps, n_rounds, n_simulations, elapsed_s, thm3_variant, thm3_mu1_star,
           thm3_mu1_label, base_gains, provenance, note.
 
-Run the scaling study: ``python -m jaxsync.sweep.radius sweeps/radius_scaling.yaml OUT``.
+Run the scaling study: ``jaxsync radius sweeps/radius_scaling.yaml -o OUT``.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -71,13 +69,15 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
+from ..runtime import atomic_write
+
 log = logging.getLogger("jaxsync.sweep.radius")
 
 __all__ = [
     "BISECT_OK", "BISECT_ABOVE_R_MAX", "BISECT_BELOW_R_MIN", "BISECT_MAX_ITER",
     "BISECT_UNCERTAIN", "BISECT_STATUS_NAMES", "bisect_status_name", "Bisection",
     "bisect_radius", "classify_status", "make_radius_program", "RadiusResult",
-    "critical_radius_sweep", "run_radius", "radius_study", "draw_figures", "main", "QUANTILES",
+    "critical_radius_sweep", "run_radius", "draw_figures", "QUANTILES",
     "DEFAULT_R_MIN", "DEFAULT_R_MAX", "DEFAULT_RTOL",
 ]
 
@@ -274,7 +274,7 @@ def classify_status(status) -> tuple:
     """(converged, uncertain) from run status codes (after rule v2): CONVERGED converges;
     DIVERGED and BOUNDED fail; anything else (UNDECIDED, INTEGRATOR_UNSTABLE, UNDER_RESOLVED,
     singular or non-finite input, NOT_RUN) is uncertain."""
-    from ..metrics import Status
+    from ..codes import Status
     s = np.asarray(status).astype(np.int64)
     conv = s == Status.CONVERGED
     decided_fail = (s == Status.DIVERGED) | (s == Status.BOUNDED)
@@ -400,7 +400,7 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
     import xarray as xr
 
     from ..build import build
-    from ..metrics import Status
+    from ..codes import Status
     from . import spec as S
     from .engine import compute_chunk, per_gain_theorem3, provenance, sweep_inputs
 
@@ -562,9 +562,7 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
     ds = xr.Dataset({k: xr.Variable(*v) for k, v in data.items()},
                     coords={k: xr.Variable(*v) for k, v in coords.items()}, attrs=attrs)
     path = out_dir / "radius.nc"
-    tmp = out_dir / ".radius.nc.tmp"
-    ds.to_netcdf(tmp, engine="scipy", format="NETCDF3_64BIT")
-    os.replace(tmp, path)
+    atomic_write(path, ds.to_netcdf(None, engine="scipy", format="NETCDF3_64BIT"))
     result = RadiusResult(path=path, ds=ds, r_c=R, r_c_min=rmin_d, quantiles=qv,
                           bisect_status=bst.reshape(shp), elapsed_s=elapsed,
                           n_simulations=int(counters["sims"]), n_rounds=int(res.n_rounds),
@@ -635,13 +633,13 @@ def draw_figures(result: RadiusResult, out_dir, cfg=None) -> list:
         pr = plots.radius_scaling_plot(s, result.r_c_min, q, fig_dir / "radius_scaling",
                                        subtitle=sub, r_max=float(ds.attrs["r_max"]),
                                        thm3_scale=_thm3_scale(s, ds["thm3_margin"].values))
-        paths.extend(pr.paths if hasattr(pr, "paths") else list(pr))
+        paths.extend(pr.paths)
     elif len(gdims) >= 2 and "point" not in gdims:
         x, y = gdims[0], gdims[1]
         sel = {d: float(ds[d].values[0]) for d in gdims[2:]} or None
         pr = plots.heatmap(ds, fig_dir / f"heatmap_critical_radius_{x}_{y}", x, y,
                            color="critical_radius", select=sel)
-        paths.extend(pr.paths if hasattr(pr, "paths") else list(pr))
+        paths.extend(pr.paths)
     return [Path(p) for p in paths]
 
 
@@ -652,7 +650,8 @@ def run_radius(cfg, out_dir, *, r_min: Optional[float] = None, r_max: Optional[f
     """CLI entry point (``jaxsync radius SWEEP -o OUT``): :func:`critical_radius_sweep`, the
     table on ``stream``, the figures into ``out_dir/figures`` (unless ``plot`` is False).
     Returns the exit code (0). Bad options raise ConfigError (exit 2). jax must already be
-    set up (x64, CPU device count: ``jaxsync.cli._setup_jax`` / ``_default_cpu_devices``).
+    set up (x64, CPU device count: :func:`jaxsync.runtime.setup_jax` /
+    :func:`~jaxsync.runtime.default_cpu_devices`).
     Not resumable: an interrupted study writes nothing (radius.nc is replaced atomically)."""
     stream = stream or sys.stderr
     res = critical_radius_sweep(cfg, out_dir, r_min=r_min, r_max=r_max, rtol=rtol,
@@ -663,59 +662,3 @@ def run_radius(cfg, out_dir, *, r_min: Optional[float] = None, r_max: Optional[f
         for pth in draw_figures(res, out_dir, cfg):
             print(f"jaxsync radius: figure {pth}", file=stream, flush=True)
     return 0
-
-
-def radius_study(sweep_path, out_dir, overrides: Sequence[str] = (), *, plot: bool = True,
-                 stream=None, **kw) -> RadiusResult:
-    """Load a sweep file, run :func:`critical_radius_sweep` into ``out_dir``, print the table,
-    draw the figures (``out_dir/figures``). ``kw`` goes to critical_radius_sweep."""
-    from .spec import load_sweep_config
-    stream = stream or sys.stderr
-    cfg = load_sweep_config(sweep_path, overrides)
-    res = critical_radius_sweep(cfg, out_dir, stream=stream, **kw)
-    print(res.table(), file=stream, flush=True)
-    if plot:
-        for pth in draw_figures(res, out_dir, cfg):
-            print(f"jaxsync radius: figure {pth}", file=stream, flush=True)
-    return res
-
-
-def make_parser():
-    ap = argparse.ArgumentParser(prog="python -m jaxsync.sweep.radius",
-                                 description="critical radius per direction by geometric "
-                                 "bisection (THEORY §8 steps 5-6)")
-    ap.add_argument("sweep")
-    ap.add_argument("out")
-    ap.add_argument("overrides", nargs="*", help="a.b=value overrides of the sweep file")
-    ap.add_argument("--r-min", type=float, default=None, help=f"default {DEFAULT_R_MIN:g}")
-    ap.add_argument("--r-max", type=float, default=None, help=f"default {DEFAULT_R_MAX:g}")
-    ap.add_argument("--rtol", type=float, default=None, help=f"default {DEFAULT_RTOL:g}")
-    ap.add_argument("--max-iter", type=int, default=None)
-    ap.add_argument("--chunk-size", type=int, default=None)
-    ap.add_argument("--devices", type=int, default=None, help="CPU host devices (default: one per core)")
-    ap.add_argument("--no-plot", action="store_true")
-    return ap
-
-
-def main(argv=None) -> int:
-    args = make_parser().parse_args(argv)
-    from ..cli import _default_cpu_devices, _setup_jax
-    from ..config import ConfigError
-    if args.devices:
-        os.environ["JAXSYNC_DEVICES"] = str(args.devices)
-    _default_cpu_devices()
-    _setup_jax()
-    from .spec import load_sweep_config
-    try:
-        cfg = load_sweep_config(args.sweep, args.overrides)
-        return run_radius(cfg, args.out, r_min=args.r_min, r_max=args.r_max, rtol=args.rtol,
-                          max_iter=args.max_iter, chunk_size=args.chunk_size,
-                          plot=not args.no_plot,
-                          argv=["radius"] + list(sys.argv[1:] if argv is None else argv))
-    except ConfigError as exc:
-        print(f"jaxsync radius: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -70,6 +70,7 @@ from typing import Any, Iterable, Mapping, Optional
 import numpy as np
 
 from .. import _yaml
+from ..codes import FAMILY_DOF, RESULT_FIELDS, SWEEPABLE, THM3_VARIANTS
 from ..config import (ConfigError, RunConfig, _f, _section, apply_overrides, register_rules,
                       to_dict, validate)
 from ..config import (_copy_tree, _describe, _err, _key_loc, _relabel, _short, _suggest,
@@ -78,7 +79,7 @@ from ..config import (_copy_tree, _describe, _err, _key_loc, _relabel, _short, _
 __all__ = [
     "SweepConfig", "SweepFile", "Axis", "InitialSpec", "ICScale", "Thm3Spec", "EngineSpec",
     "SWEEPABLE", "SPACINGS", "COMBINES", "IC_FAMILIES", "THM3_VARIANTS", "MAX_AXIS_POINTS",
-    "MAX_IC", "RESULT_FIELDS", "THROUGHPUT_STEPS_PER_S", "FINGERPRINT_VERSION",
+    "MAX_IC", "THROUGHPUT_STEPS_PER_S", "FINGERPRINT_VERSION",
     "load_sweep_config", "load_sweep_string", "sweep_from_mapping", "sweep_fingerprint",
     "config_dict", "dump_sweep_yaml",
     "n_gain_points", "n_ic", "n_total", "grid_shape", "dims", "axis_lengths", "gain_values",
@@ -87,20 +88,13 @@ __all__ = [
     "estimate", "check_size",
 ]
 
-#: Swept paths and the metadata their values are checked with (the base field's, for gains).
-SWEEPABLE = ("gains.K_p", "gains.K_d", "gains.mu1", "gains.mu2", "gains.coupling", "gains.scale")
 SPACINGS = ("geomspace", "linspace", "list")
 COMBINES = ("grid", "zip")
 IC_FAMILIES = ("full", "realistic")
-#: Theorem 3 variants (``jaxsync.bounds.VARIANTS``; repeated here so loading needs no jax).
-THM3_VARIANTS = ("printed", "corrected", "sign_safe")
 #: Most points one axis may have (its values are allocated at load: 8 MB at most).
 MAX_AXIS_POINTS = 1_000_000
 #: Most initial conditions (len(radii) * count); c must fit fold_in's 32-bit data.
 MAX_IC = 2**31 - 1
-#: Per-run result fields (len(engine.RESULT_FIELDS), kept literal so that this module does not
-#: import jax; tests/test_sweep_spec.py checks they agree). Counted as float64 each.
-RESULT_FIELDS = 17
 #: Bytes of working memory per trajectory and state number in a chunk: the RK4 stages, the
 #: state, the metric accumulators (about 12 copies of the 4 p n state, float64).
 _WORK_COPIES = 12
@@ -747,21 +741,21 @@ def _n_steps(cfg: SweepConfig) -> int:
 
 
 def _state_numbers(cfg: SweepConfig) -> int:
-    from ..config import FAMILY_DOF
     return 4 * cfg.base.robots.count * FAMILY_DOF[cfg.base.robots.family]
 
 
 def estimate(cfg: SweepConfig, substeps: int) -> dict:
     """Sizes from Python ints (nothing allocated): n_total, bytes_results (n_total x
-    RESULT_FIELDS float64), bytes_per_chunk (chunk results + RK4 working state), est_seconds
+    len(RESULT_FIELDS) float64 numbers), bytes_per_chunk (chunk results + RK4 working state), est_seconds
     (n_total x n_steps x substeps / THROUGHPUT_STEPS_PER_S)."""
     N = n_total(cfg)
     chunk = min(cfg.engine.chunk_size, N)
     steps = _n_steps(cfg) * int(substeps)
     return {
         "n_total": N,
-        "bytes_results": N * RESULT_FIELDS * 8,
-        "bytes_per_chunk": chunk * (RESULT_FIELDS * 8 + _state_numbers(cfg) * 8 * _WORK_COPIES),
+        "bytes_results": N * len(RESULT_FIELDS) * 8,
+        "bytes_per_chunk": chunk * (len(RESULT_FIELDS) * 8
+                                    + _state_numbers(cfg) * 8 * _WORK_COPIES),
         "est_seconds": N * steps / THROUGHPUT_STEPS_PER_S,
     }
 

@@ -70,7 +70,6 @@ import os
 import re
 import signal
 import socket
-import tempfile
 import threading
 import zipfile
 from pathlib import Path
@@ -78,9 +77,11 @@ from typing import Any, Mapping, Optional
 
 import numpy as np
 
+from ..codes import EXIT_INPUT, EXIT_IO, EXIT_LOCKED
+from ..runtime import atomic_write as _atomic_write_bytes, fsync_dir as _fsync_dir
+
 log = logging.getLogger(__name__)
 
-EXIT_INPUT, EXIT_IO, EXIT_LOCKED = 2, 3, 75
 FORMAT = 1
 
 LOCK_NAME = ".jaxsync.lock"
@@ -163,40 +164,6 @@ def _dumps(obj: Any, indent: Optional[int] = None) -> str:
 def _normalise(obj: Any) -> Any:
     """What ``obj`` becomes after a JSON round trip (tuples -> lists, numpy -> Python)."""
     return json.loads(_dumps(obj))
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _unlink_quiet(path) -> None:
-    try:
-        os.unlink(path)
-    except OSError:
-        pass
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Temp file in the same folder, flush, fsync, os.replace, fsync the folder. On OSError the
-    temp file is removed and the error re-raised; an existing ``path`` is untouched."""
-    path = Path(path)
-    tmp = None
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        tmp = None
-        _fsync_dir(path.parent)
-    finally:
-        if tmp is not None:
-            _unlink_quiet(tmp)
 
 
 def _flatten(d: Any, prefix: str = "") -> dict:
@@ -868,20 +835,9 @@ class SweepStore:
                 "g0": g0, "g1": g1, "names": names, "sha256": digest}
         payload[_META_KEY] = np.frombuffer(_dumps(meta).encode(), dtype=np.uint8)
         final = self.chunks_dir / _chunk_name(g0, g1)
-        tmp = None
         try:
-            fd, tmp = tempfile.mkstemp(dir=self.chunks_dir, prefix=f".{final.name}.",
-                                       suffix=".tmp")
-            with os.fdopen(fd, "wb") as fh:
-                _write_npz(fh, payload)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, final)
-            tmp = None
-            _fsync_dir(self.chunks_dir)
+            _atomic_write_bytes(final, lambda fh: _write_npz(fh, payload))
         except OSError as exc:
-            if tmp is not None:
-                _unlink_quiet(tmp)
             raise self._write_error(g0, g1, exc) from exc
         self._accept(g0, g1, final)
         self.chunks_written += 1

@@ -1,0 +1,142 @@
+"""Process set-up and the small I/O helpers every entry point shares (no jax import at load).
+
+- :func:`default_cpu_devices` and :func:`setup_jax`: what a command line entry point does
+  before any computation (one CPU host device per core, float64, the persistent compilation
+  cache). The library itself never flips these settings; the CLI, the scripts and the tests do.
+- :func:`atomic_write`: the one way jaxsync writes a file that must never be seen half written.
+- :func:`json_float` / :func:`json_safe`: numbers made safe for strict JSON.
+
+This module imports nothing from jaxsync and jax only inside :func:`setup_jax`, so that it can
+run before jax is imported (the host device count must be set first).
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["CACHE_ENV", "DEVICES_ENV", "default_cache_dir", "default_cpu_devices", "setup_jax",
+           "fsync_dir", "atomic_write", "json_float", "json_safe"]
+
+#: Environment variable naming the persistent compilation cache folder.
+CACHE_ENV = "JAXSYNC_CACHE_DIR"
+#: Environment variable giving the number of CPU host devices (default: one per core).
+DEVICES_ENV = "JAXSYNC_DEVICES"
+#: Compiles faster than this many seconds are not written to the persistent cache.
+CACHE_MIN_COMPILE_S = 0.5
+
+
+def default_cache_dir() -> str:
+    return os.environ.get(CACHE_ENV, str(Path.home() / ".cache" / "jaxsync" / "xla"))
+
+
+def default_cpu_devices() -> None:
+    """On CPU, XLA runs one host device on about one core: expose one device per core so each
+    chunk is sharded over all of them. Must happen before jax is imported (it does nothing
+    once it is); an explicit XLA_FLAGS device count or JAXSYNC_DEVICES wins."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" in flags or "jax" in sys.modules:
+        return
+    n = os.environ.get(DEVICES_ENV) or str(len(os.sched_getaffinity(0))
+                                           if hasattr(os, "sched_getaffinity")
+                                           else os.cpu_count() or 1)
+    os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
+
+
+def setup_jax(cache_dir: str | None = None) -> None:
+    """float64 and the persistent compilation cache, before any computation. A cache that
+    cannot be created is skipped (it is an optimisation; a run never fails for it)."""
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    cache = cache_dir or default_cache_dir()
+    try:
+        Path(cache).mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
+    except OSError:
+        pass
+
+
+# --------------------------------------------------------------------------- atomic files
+
+def fsync_dir(path) -> None:
+    """fsync a folder, so that a rename or a new file in it survives a crash."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path, data) -> None:
+    """Write ``data`` to ``path`` so that ``path`` is either its old content or the whole new
+    one, also after a crash: a temp file in the same folder (named ``.<name>.<random>.tmp``),
+    flush, fsync, ``os.replace``, fsync the folder. ``data`` is bytes, a str (written as
+    UTF-8), or a callable ``write(fh)`` that writes to the open binary file. On an error the
+    temp file is removed and the error re-raised; an existing ``path`` is then untouched. The
+    folder must exist."""
+    path = Path(path)
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            if callable(data):
+                data(fh)
+            else:
+                fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        tmp = None
+        fsync_dir(path.parent)
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+
+
+# --------------------------------------------------------------------------- JSON numbers
+
+def json_float(x, *, inf_as_text: bool = False):
+    """``x`` as a Python float for strict JSON (``allow_nan=False``): NaN, a missing value or
+    something that is not a number -> None; +-inf -> None, or the strings ``"inf"``/``"-inf"``
+    when ``inf_as_text`` (where an infinite value means something, e.g. a blow-up time)."""
+    if x is None:
+        return None
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    if math.isfinite(x):
+        return x
+    if inf_as_text and not math.isnan(x):
+        return "inf" if x > 0 else "-inf"
+    return None
+
+
+def json_safe(obj, *, inf_as_text: bool = False):
+    """Recursively: mappings (keys as str), lists/tuples, numpy arrays and scalars -> plain
+    Python; floats through :func:`json_float`; bools and ints kept; anything else -> str."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v, inf_as_text=inf_as_text) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v, inf_as_text=inf_as_text) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist(), inf_as_text=inf_as_text)
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return json_float(obj, inf_as_text=inf_as_text)
+    if obj is None or isinstance(obj, str):
+        return obj
+    return str(obj)
