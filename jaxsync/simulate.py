@@ -12,15 +12,14 @@ import jax.numpy as jnp
 
 import numpy as np
 
-from ._linalg import spectral_radius
 from .backend import COMPONENT, split, stack
-from .closed_loop import KERNELS, flat_field, make_context
+from .closed_loop import KERNELS, make_context
 from .coupling import coupling_matrix_inverse
 from .integrate import rk4_step
 from .metrics import N_ENV, Thresholds, acc_init, acc_update, envelope_bins, finalize, observe
 from .types import State
 
-__all__ = ["simulate", "simulate_jit", "closed_loop_rate", "state_finite"]
+__all__ = ["simulate", "simulate_jit", "state_finite", "state_to_lists", "lists_to_state"]
 
 
 def state_finite(y: State):
@@ -172,18 +171,3 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
 
 simulate_jit = jax.jit(simulate, static_argnames=("controller", "n_steps", "substeps",
                                                  "record_every"))
-
-
-def closed_loop_rate(problem, gains, y: State, t, controller="observer"):
-    """Spectral radius rho [1/s] of the Jacobian of the closed-loop vector field at (t, y)
-    (Gelfand upper estimate, a few percent high; see _linalg.spectral_radius):
-    the fastest local time scale, used to choose RK4 substeps (h rho <= 0.5) and to decide
-    which runs need finer-step confirmation (rule v2)."""
-    uc = make_context(problem, gains, COMPONENT)
-    flat, _ = jax.flatten_util.ravel_pytree(y)
-    p, n = y.q.shape
-    J = jax.jacfwd(lambda v: flat_field(controller, t, v, uc, p, n))(flat)
-    return spectral_radius(J)
-
-
-import jax.flatten_util  # noqa: E402  (used above; imported here to keep the header short)

@@ -14,7 +14,8 @@ from jaxsync.backend import COMPONENT, _inertia_ok1, split
 from jaxsync.closed_loop import FIELDS, KERNELS, flat_field, make_context
 from jaxsync.integrate import rk4_step
 from jaxsync.robots import cft_standin, no_friction
-from jaxsync.simulate import closed_loop_rate, lists_to_state, state_to_lists
+from jaxsync.rate import closed_loop_rate
+from jaxsync.simulate import lists_to_state, state_to_lists
 from jaxsync.trajectory import Sinusoids
 from jaxsync.types import Disturbance, Gains, State, Team
 
