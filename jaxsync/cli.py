@@ -20,7 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_IO = 0, 1, 2, 3
+# Nothing here imports numpy or jax at load: main() installs the signal handlers before any
+# heavy import (jaxsync.codes and jaxsync.runtime load numpy), so they are imported where used.
 
 #: largest --chunk-size (the sweep file's engine.chunk_size has the same bound).
 MAX_CHUNK_SIZE = 2**24
@@ -41,9 +42,10 @@ MAX_LINE_CHARS = 2000
 
 
 class CliError(Exception):
-    def __init__(self, message, code=EXIT_INPUT):
+    def __init__(self, message, code=None):
+        from .codes import EXIT_INPUT
         super().__init__(message)
-        self.code = code
+        self.code = EXIT_INPUT if code is None else code
 
 
 def _one_line(msg) -> str:
@@ -102,6 +104,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage block): ``jaxsync: error: ...``, exit 2."""
 
     def error(self, message):
+        from .codes import EXIT_INPUT
         self.exit(EXIT_INPUT, f"jaxsync: error: {_one_line(message)} (see jaxsync "
                               f"{self.prog.split(' ', 1)[1] + ' ' if ' ' in self.prog else ''}"
                               f"--help)\n")
@@ -125,22 +128,9 @@ def _check_regular_file(path: str, what: str) -> None:
         raise CliError(f"{what} {path}: is {kind}, not a regular file")
 
 
-def _setup_jax():
-    """Precision and the persistent compilation cache, before any computation. The library
-    itself never flips these (DESIGN §4.10)."""
-    import jax
-    jax.config.update("jax_enable_x64", True)
-    cache = os.environ.get("JAXSYNC_CACHE_DIR", str(Path.home() / ".cache" / "jaxsync" / "xla"))
-    try:
-        Path(cache).mkdir(parents=True, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    except OSError:
-        pass  # a cache is an optimisation; never fail a run for it
-
-
 def _probe_writable(out: Path):
     """Pre-flight: fail with exit 3 before any compile if the output folder is unwritable."""
+    from .codes import EXIT_IO
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".jaxsync_probe"
@@ -179,6 +169,8 @@ def _num(v, fmt: str) -> str:
 
 
 def cmd_run(args) -> int:
+    from .codes import EXIT_OK
+    from .runtime import setup_jax
     from .config import dump_yaml, load_run_config
     _check_regular_file(args.config, "config")
     cfg = load_run_config(args.config, args.overrides)
@@ -187,7 +179,7 @@ def cmd_run(args) -> int:
         raise CliError(f"output folder {out} already holds a finished run; pass --overwrite to "
                        f"replace it or -o to choose another folder")
     _probe_writable(out)
-    _setup_jax()
+    setup_jax()
     from .runner import run_to_folder
     s = run_to_folder(cfg, out, dump_yaml(cfg), figure=not args.no_figure)
     integ = s["integration"]
@@ -204,26 +196,15 @@ def cmd_run(args) -> int:
 
 
 def cmd_bounds(args) -> int:
+    from .runtime import setup_jax
     from .config import load_run_config
     _check_regular_file(args.config, "config")
     cfg = load_run_config(args.config, args.overrides)
     if args.json:
         _probe_writable_file(Path(args.json), "--json")
-    _setup_jax()
+    setup_jax()
     from .bounds_cli import bounds_for_config
     return bounds_for_config(cfg, variant=args.variant, json_path=args.json, eta0=args.eta0)
-
-
-def _default_cpu_devices():
-    """On CPU, XLA runs one host device on about one core: expose one device per core so each
-    chunk is sharded over all of them (issue 4). Must happen before jax is imported; an
-    explicit XLA_FLAGS device count or JAXSYNC_DEVICES wins."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" in flags or "jax" in sys.modules:
-        return
-    n = os.environ.get("JAXSYNC_DEVICES") or str(len(os.sched_getaffinity(0))
-                                                  if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-    os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
 
 
 def _init_distributed(args) -> None:
@@ -298,6 +279,7 @@ class _Interrupted(Exception):
 
 
 def cmd_sweep(args) -> int:
+    from .runtime import default_cpu_devices, setup_jax
     from .sweep import spec as S
     distributed = _check_distributed_args(args)
     _check_regular_file(args.sweep, "sweep file")
@@ -312,8 +294,8 @@ def cmd_sweep(args) -> int:
     _early_signal_check()
     if args.devices:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
-    _default_cpu_devices()
-    _setup_jax()
+    default_cpu_devices()
+    setup_jax()
     _early_signal_check()
     if distributed:
         _init_distributed(args)
@@ -343,6 +325,7 @@ def check_radius_size(cfg, allow_large: bool, max_points: int) -> int:
 
 
 def cmd_radius(args) -> int:
+    from .runtime import default_cpu_devices, setup_jax
     from .sweep.spec import load_sweep_config
     if args.r_min is not None and args.r_max is not None and not args.r_min < args.r_max:
         raise CliError(f"--r-min {args.r_min:g} must be below --r-max {args.r_max:g}")
@@ -355,8 +338,8 @@ def cmd_radius(args) -> int:
     _probe_writable(out)
     if args.devices:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
-    _default_cpu_devices()
-    _setup_jax()
+    default_cpu_devices()
+    setup_jax()
     _early_signal_check()
     # A radius study is not resumable and has no chunk boundary the CLI sees: from here on a
     # signal stops it at once.
@@ -369,6 +352,7 @@ def cmd_radius(args) -> int:
 
 
 def cmd_plot(args) -> int:
+    from .codes import EXIT_OK
     run_dir = Path(args.run_dir)
     nc = run_dir / "results.nc"
     if not run_dir.is_dir():
@@ -390,6 +374,7 @@ def cmd_plot(args) -> int:
 
 
 def make_parser():
+    from .codes import HEATMAP_COLORS, THM3_VARIANTS
     chunk = _int_opt(1, MAX_CHUNK_SIZE)
     devices = _int_opt(1, MAX_DEVICES)
     points = _int_opt(1, 2**62)
@@ -407,7 +392,7 @@ def make_parser():
     b = sub.add_parser("bounds", help="Theorem 3 constants and gain bounds for a configuration")
     b.add_argument("config")
     b.add_argument("overrides", nargs="*")
-    b.add_argument("--variant", choices=("printed", "corrected", "sign_safe"), default="printed")
+    b.add_argument("--variant", choices=THM3_VARIANTS, default=THM3_VARIANTS[0])
     b.add_argument("--eta0", type=_float_opt(0.0, MAX_ETA0), default=0.02,
                    help="fixed eta0 > 0 (condition (23)) for the printed mu2* (default 0.02)")
     b.add_argument("--json", metavar="FILE", help="also write the report as JSON")
@@ -458,7 +443,7 @@ def make_parser():
     rd.set_defaults(func=cmd_radius)
     pl = sub.add_parser("plot", help="redraw the figures of a finished sweep from results.nc")
     pl.add_argument("run_dir")
-    pl.add_argument("--color", choices=("converged_fraction", "median_decay_rate", "critical_radius"))
+    pl.add_argument("--color", choices=HEATMAP_COLORS)
     pl.add_argument("overrides", nargs="*", help=argparse.SUPPRESS)
     pl.set_defaults(func=cmd_plot)
     return ap
@@ -498,6 +483,7 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
+    from .codes import EXIT_INPUT, EXIT_INTERRUPTED, EXIT_IO
     from .sweep.store import signals
     ap = make_parser()
     # Overrides may also follow options (`bounds cfg --variant x a.b=1`): argparse leaves such
@@ -536,7 +522,7 @@ def _main(argv) -> int:
             print("jaxsync: error: out of memory (a smaller sweep, --chunk-size or "
                   "--max-points helps)", file=sys.stderr)
             return EXIT_IO
-        if signals.received() is not None and code not in (130, 143):
+        if signals.received() is not None and code not in EXIT_INTERRUPTED:
             # a signal after the last check (plots, assembly): the work is saved; say so
             return _interrupted(args, signals.received())
         return code

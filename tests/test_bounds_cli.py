@@ -18,7 +18,7 @@ from jaxsync.bounds_cli import compute_bounds  # noqa: E402
 from jaxsync.build import build  # noqa: E402
 from jaxsync.cli import main  # noqa: E402
 from jaxsync.config import load_run_config  # noqa: E402
-from jaxsync.metrics import Status  # noqa: E402
+from jaxsync.codes import Status  # noqa: E402
 from jaxsync.robots.pelican import Pelican  # noqa: E402
 from jaxsync.runner import run_built  # noqa: E402
 from jaxsync.trajectory import PelicanBenchmark, velocity_bound  # noqa: E402
@@ -223,8 +223,8 @@ def test_unwritable_json_refused_before_computing(tmp_path, capsys, monkeypatch)
         assert err.count("\n") == 1 and f"--json {target}" in err and ".tmp" not in err
 
 
-def test_atomic_json_writer_names_the_users_path(tmp_path):
+def test_json_writer_names_the_users_path(tmp_path):
     import jaxsync.bounds_cli as BC
     with pytest.raises(OSError) as ei:
-        BC._atomic_write_text(Path("/proc/x.json"), "{}")
-    assert ei.value.filename == "/proc/x.json"
+        BC.write_json_report(Path("/proc/x.json"), "{}")
+    assert "cannot write /proc/x.json" in str(ei.value) and ".tmp" not in str(ei.value)

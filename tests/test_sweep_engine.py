@@ -17,7 +17,7 @@ Cost control (CI: 2 cores, this file <= 4 min): few distinct compiled chunk prog
 
 Bitwise contract: results are bitwise identical across chunk sizes (1, 7, 64) and across
 device counts (1 vs 4), finer-step confirmations included (E1, E2).
-What makes it hold: the sweep kernel is elementwise (jaxsync.unrolled, jaxsync._trig; the
+What makes it hold: the sweep kernel is elementwise (the component backend of jaxsync.backend, jaxsync._trig; the
 spectral-radius estimate sums in a fixed order), so no reduction or matmul whose order XLA
 picks per batch shape is left; and every device runs a batch of at least
 a multiple of 8 rows (engine.ROW_BLOCK_BYTES: one 512-bit vector of float64 per row), because
@@ -56,11 +56,11 @@ import pytest
 
 from jaxsync.build import build
 from jaxsync.cli import main
+from jaxsync.codes import RESULT_FIELDS, Status
 from jaxsync.coupling import topology_pattern
-from jaxsync.metrics import Status
 from jaxsync.sweep import engine as E
 from jaxsync.sweep import spec as S
-from jaxsync.sweep.engine import RESULT_FIELDS, compute_chunk, element_gains, make_chunk_program
+from jaxsync.sweep.engine import compute_chunk, element_gains, make_chunk_program
 from jaxsync.sweep.store import StoreError, SweepStore, open_results, read_manifest
 
 ROOT = Path(__file__).resolve().parents[1]

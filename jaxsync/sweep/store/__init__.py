@@ -64,12 +64,12 @@ _LAZY = {
     "SweepStore": "chunks", "_write_npz": "chunks", "chunk_digest": "chunks",
     "read_manifest": "chunks", "open_results": "netcdf", "GracefulInterrupt": "signals",
     "InterruptedBySignal": "signals", "TerminatedBySignal": "signals",
+    **{n: "_base" for n in ("CHUNK_DIR", "CONFIG_NAME", "CORRUPT_DIR", "EXIT_INPUT", "EXIT_IO",
+                            "EXIT_LOCKED", "FORMAT", "LOCK_NAME", "MANIFEST_NAME",
+                            "PROVENANCE_NAME", "TMP_PATTERN", "YAML_NAME", "IncompleteSweepError",
+                            "StoreError", "_atomic_write_bytes", "_dumps", "config_diff")},
 }
 _SUBMODULES = ("_base", "chunks", "lock", "netcdf", "signals")
-
-from ._base import (CHUNK_DIR, CONFIG_NAME, CORRUPT_DIR, EXIT_INPUT, EXIT_IO, EXIT_LOCKED,
-                    FORMAT, LOCK_NAME, MANIFEST_NAME, PROVENANCE_NAME, TMP_PATTERN, YAML_NAME,
-                    IncompleteSweepError, StoreError, _atomic_write_bytes, _dumps, config_diff)
 
 __all__ = ["CHUNK_DIR", "CONFIG_NAME", "CORRUPT_DIR", "EXIT_INPUT", "EXIT_IO", "EXIT_LOCKED",
            "FORMAT", "LOCK_NAME", "MANIFEST_NAME", "PROVENANCE_NAME", "TMP_PATTERN", "YAML_NAME",
@@ -80,7 +80,7 @@ __all__ = ["CHUNK_DIR", "CONFIG_NAME", "CORRUPT_DIR", "EXIT_INPUT", "EXIT_IO", "
 
 def __getattr__(name):
     """numpy-free import of the package (``signals`` is imported by the CLI before anything
-    else): the chunk store, results.nc reading and the signal classes load on first use."""
+    else): every name loads its module on first use."""
     import importlib
     if name in _SUBMODULES:
         return importlib.import_module(f"{__name__}.{name}")

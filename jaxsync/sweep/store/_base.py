@@ -6,15 +6,16 @@ import datetime as _dt
 import errno
 import json
 import logging
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
+from ...codes import EXIT_INPUT, EXIT_IO, EXIT_LOCKED  # noqa: F401  (re-exported)
+from ...runtime import atomic_write as _atomic_write_bytes  # noqa: F401  (used by chunks)
+from ...runtime import fsync_dir as _fsync_dir  # noqa: F401  (used by chunks)
+
 log = logging.getLogger("jaxsync.sweep.store")
 
-EXIT_INPUT, EXIT_IO, EXIT_LOCKED = 2, 3, 75
 FORMAT = 1
 
 LOCK_NAME = ".jaxsync.lock"
@@ -98,40 +99,6 @@ def _dumps(obj: Any, indent: Optional[int] = None) -> str:
 def _normalise(obj: Any) -> Any:
     """What ``obj`` becomes after a JSON round trip (tuples -> lists, numpy -> Python)."""
     return json.loads(_dumps(obj))
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _unlink_quiet(path) -> None:
-    try:
-        os.unlink(path)
-    except OSError:
-        pass
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Temp file in the same folder, flush, fsync, os.replace, fsync the folder. On OSError the
-    temp file is removed and the error re-raised; an existing ``path`` is untouched."""
-    path = Path(path)
-    tmp = None
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        tmp = None
-        _fsync_dir(path.parent)
-    finally:
-        if tmp is not None:
-            _unlink_quiet(tmp)
 
 
 def _flatten(d: Any, prefix: str = "") -> dict:

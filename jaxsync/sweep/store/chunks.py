@@ -8,7 +8,6 @@ import hashlib
 import json
 import os
 import socket
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Mapping, Optional
@@ -19,7 +18,7 @@ from ._base import (CHUNK_DIR, CONFIG_NAME, CORRUPT_DIR, EXIT_INPUT, EXIT_IO, FO
                     MANIFEST_NAME, PROVENANCE_NAME, TMP_PATTERN, YAML_NAME, IncompleteSweepError,
                     StoreError, _CHUNK_RE, _Corrupt, _IDX_KEY, _META_KEY, _NO_SPACE, _PROBE_PREFIX,
                     _RESERVED, _ZIP_TIME, _atomic_write_bytes, _dumps, _fsync_dir, _reason,
-                    _unlink_quiet, _utc_now, config_diff, log)
+                    _utc_now, config_diff, log)
 from .lock import _LockMixin
 from .netcdf import _NetcdfMixin
 
@@ -626,20 +625,9 @@ class SweepStore(_LockMixin, _NetcdfMixin):
                 "g0": g0, "g1": g1, "names": names, "sha256": digest}
         payload[_META_KEY] = np.frombuffer(_dumps(meta).encode(), dtype=np.uint8)
         final = self.chunks_dir / _chunk_name(g0, g1)
-        tmp = None
         try:
-            fd, tmp = tempfile.mkstemp(dir=self.chunks_dir, prefix=f".{final.name}.",
-                                       suffix=".tmp")
-            with os.fdopen(fd, "wb") as fh:
-                _write_npz(fh, payload)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, final)
-            tmp = None
-            _fsync_dir(self.chunks_dir)
+            _atomic_write_bytes(final, lambda fh: _write_npz(fh, payload))
         except OSError as exc:
-            if tmp is not None:
-                _unlink_quiet(tmp)
             raise self._write_error(g0, g1, exc) from exc
         self._accept(g0, g1, final)
         self.chunks_written += 1
