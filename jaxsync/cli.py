@@ -491,11 +491,17 @@ def _main(argv) -> int:
     raw_argv = list(sys.argv[2:] if argv is None else argv[1:])
     args = None
     try:
-        args, extra = ap.parse_known_args(argv)
-        args.raw_argv = raw_argv
-        bad = [e for e in extra if e.startswith("-") or "=" not in e or not hasattr(args, "overrides")]
-        if bad:
-            ap.error(f"unrecognized arguments: {' '.join(bad)}")
+        try:
+            args, extra = ap.parse_known_args(argv)
+            args.raw_argv = raw_argv
+            bad = [e for e in extra
+                   if e.startswith("-") or "=" not in e or not hasattr(args, "overrides")]
+            if bad:
+                ap.error(f"unrecognized arguments: {' '.join(bad)}")
+        except SystemExit as exc:        # argparse: an error (its one line is out) or --help
+            if isinstance(exc, signals.TerminatedBySignal):
+                raise
+            return exc.code if isinstance(exc.code, int) else EXIT_INPUT
         if extra:
             args.overrides = list(args.overrides) + extra
         # run/bounds/plot have no chunk boundary to stop at: a signal stops them at once.

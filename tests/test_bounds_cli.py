@@ -171,10 +171,13 @@ def test_infeasible_and_odd_eta0_are_values(capsys, tmp_path):
     assert rep["summary"]["mu2_required_at_mu1"] == "infeasible"
     assert rep["theorem3"]["fixed_eta0"]["binding"] == "mu1 > mu1*"
     assert rep["errors"] == [] and "infeasible" in out
+    # eta0 <= 0 from the command line is bad input (exit 2, one line); the library reports it
+    # as the violated condition (23)
     rc, out, err, rep = run_bounds(capsys, "--eta0", "-0.1", json_path=tmp_path / "e.json")
-    assert rc == 0, err
+    assert rc == 2 and "--eta0" in err and err.count("\n") == 1, err
+    rep = compute_bounds(load_run_config(CFG), eta0=-0.1)
     assert rep["theorem3"]["fixed_eta0"]["binding"] == "eta0 > 0"
-    assert rep["theorem3"]["best_eta0"]["satisfied"]        # does not depend on --eta0
+    assert rep["theorem3"]["best_eta0"]["satisfied"]        # does not depend on eta0
 
 
 def test_bad_input_exits_2(capsys):

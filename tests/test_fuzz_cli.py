@@ -38,10 +38,7 @@ def cli(argv):
     """In-process ``jaxsync ARGV``: (exit code, stdout, stderr)."""
     so, se = io.StringIO(), io.StringIO()
     with redirect_stdout(so), redirect_stderr(se):
-        try:
-            rc = main([str(a) for a in argv])
-        except SystemExit as exc:          # argparse's --help (never an error path)
-            rc = exc.code
+        rc = main([str(a) for a in argv])        # argparse errors return 2, never raise
     return rc, so.getvalue(), se.getvalue()
 
 
