@@ -478,8 +478,14 @@ def main(argv=None) -> int:
     try:
         return _main(argv)
     finally:
-        if installed:
+        # The outcome is decided: a late signal must not print a second line or a traceback.
+        # A process (argv None) keeps the recording handlers until it exits; an in-process
+        # call (tests, scripts) gets its caller's handlers back.
+        signals.settle()
+        if installed and argv is not None:
             signals.uninstall()
+        elif installed:
+            signals.ignore()   # process exit: the interpreter's teardown would reset SIG_DFL
 
 
 def _main(argv) -> int:

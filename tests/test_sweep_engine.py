@@ -789,7 +789,8 @@ EARLY_SIGNAL_TIMES = (0.1, 0.6, 1.5)
 def _signal_run(out, schedule, timeout=120):
     """Start the KILL-variant sweep in a subprocess and send ``schedule`` = [(when, signal)]:
     ``when`` a number of seconds after the previous event (the start, or the signal before),
-    or "running" (the engine printed its start line). Returns (exit code, stderr)."""
+    "running" (the engine printed its start line) or "chunk" (its first chunk file exists).
+    Returns (exit code, stderr)."""
     import threading
     p = subprocess.Popen(sub_cmd(out), env=sub_env(1), cwd=ROOT, stdout=subprocess.DEVNULL,
                          stderr=subprocess.PIPE, text=True)
@@ -807,6 +808,10 @@ def _signal_run(out, schedule, timeout=120):
         for when, sig in schedule:
             if when == "running":
                 started.wait(timeout)
+            elif when == "chunk":
+                deadline = time.monotonic() + timeout
+                while not chunk_files(out) and p.poll() is None and time.monotonic() < deadline:
+                    time.sleep(0.005)
             else:
                 time.sleep(max(0.0, t_prev + when - time.monotonic()))
             if p.poll() is None:
@@ -845,11 +850,14 @@ def test_early_signal_any_time_exits_with_one_line(tmp_path, sig, code):
 @pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_double_signal_gives_the_resume_command(tmp_path, sig, code):
     """A second signal stops at once; the resume command is printed for both signals (a
-    second SIGINT said only "interrupted", a second SIGTERM nothing at all)."""
+    second SIGINT said only "interrupted", a second SIGTERM nothing at all). Twice: the second
+    signal inside the chunk after the first one (~0.3 s each), and just after the engine's
+    graceful stop (during the process's exit)."""
     out = tmp_path / "out"
-    rc, err = _signal_run(out, [("running", sig), (0.1, sig)])
-    _assert_interrupted(rc, err, out, code)
-    assert out.is_dir()
+    for first in ("chunk", "running"):
+        rc, err = _signal_run(out, [(first, sig), (0.05, sig)])
+        _assert_interrupted(rc, err, out, code)
+        assert out.is_dir()
     # and the folder resumes to the full, bitwise-equal sweep
     rc, _, err = run_cli(SWEEP, *KILL_OV, "-o", out, "--chunk-size", SUB_CHUNK, "--no-plot")
     assert rc == 0, err

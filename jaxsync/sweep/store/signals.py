@@ -96,6 +96,20 @@ def uninstall() -> None:
     _STATE.installed = False
 
 
+def settle() -> None:
+    """From now on a signal is only recorded (the command's outcome is decided and reported)."""
+    _STATE.graceful, _STATE.force_on_second = True, False
+
+
+def ignore(signals=SIGNALS) -> None:
+    """Ignore ``signals`` until the process exits (its outcome is printed; Python's teardown
+    would otherwise put the default handlers back and a late SIGTERM would kill it silently
+    with another exit status)."""
+    if threading.current_thread() is threading.main_thread():
+        for s in signals:
+            signal.signal(s, signal.SIG_IGN)
+
+
 def set_graceful(graceful: bool) -> None:
     """True: the first signal is only recorded (a sweep stops at its next check); False: it
     stops at once, like the second (commands without a chunk boundary to stop at)."""
@@ -165,5 +179,8 @@ class GracefulInterrupt:
     def __exit__(self, *exc):
         if self._active:
             _STATE.force_on_second, _STATE.graceful, _STATE.active = self._saved
+            if _STATE.signum is not None:
+                # the stop was reported (or is on its way up): later signals are only recorded
+                _STATE.force_on_second, _STATE.graceful = False, True
         self._restore()
         return False
