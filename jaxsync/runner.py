@@ -4,6 +4,7 @@ Orchestration only: config -> build -> simulate (+ rule-v2 confirmation when nee
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -41,7 +42,7 @@ def _f(x):
 def summarize(b: Built, m: dict, confirmation: dict | None) -> dict:
     h = b.dt / b.substeps
     pairs = pair_indices(b.p)
-    status = Status(int(m["status"]))
+    status = Status(int(m.status))
     s = {
         "status": status.name,
         "verdict": {Status.CONVERGED: "converged", Status.BOUNDED: "bounded (not converged)",
@@ -50,27 +51,27 @@ def summarize(b: Built, m: dict, confirmation: dict | None) -> dict:
                     Status.UNDER_RESOLVED: "under-resolved (step too large for these gains)",
                     Status.UNDECIDED: "undecided (extend the horizon)"}.get(status, status.name),
         "errors": {
-            **{f"e_{i + 1}{i + 1}": {"final": _f(m["final_e"][i]), "peak": _f(m["peak_e"][i])}
+            **{f"e_{i + 1}{i + 1}": {"final": _f(m.final_e[i]), "peak": _f(m.peak_e[i])}
                for i in range(b.p)},
-            **{f"e_{i + 1}{j + 1}": {"final": _f(m["final_e_pair"][k]), "peak": _f(m["peak_e_pair"][k])}
+            **{f"e_{i + 1}{j + 1}": {"final": _f(m.final_e_pair[k]), "peak": _f(m.peak_e_pair[k])}
                for k, (i, j) in enumerate(pairs)},
         },
         "observer_errors": {
-            **{f"q_tilde_{i + 1}": {"final": _f(m["final_q_tilde"][i]), "peak": _f(m["peak_q_tilde"][i])}
+            **{f"q_tilde_{i + 1}": {"final": _f(m.final_q_tilde[i]), "peak": _f(m.peak_q_tilde[i])}
                for i in range(b.p)},
-            **{f"z_{i + 1}": {"final": _f(m["final_z"][i]), "peak": _f(m["peak_z"][i])}
+            **{f"z_{i + 1}": {"final": _f(m.final_z[i]), "peak": _f(m.peak_z[i])}
                for i in range(b.p)},
         },
-        "peak_torque": {f"tau_{i + 1}": _f(m["peak_tau"][i]) for i in range(b.p)},
-        "s_c": {"initial": _f(m["s_c0"]), "peak": _f(m["peak_s_c"]), "final": _f(m["final_s_c"]),
-                "final_window_max": _f(m["window_max"]), "tolerance": _f(m["tol"])},
-        "ise": _f(m["ise"]),
-        "last_time_above_tolerance": _f(m["last_above"]),
-        "decay_rate_s_c": _f(m["decay_rate"]),
-        "decay_rate_r2": _f(m["decay_r2"]),
-        "blow_up": {"happened": bool(m["blown_up"]), "t_fail": _f(m["t_fail"]),
-                    "block": ["q", "q_dot", "q_hat", "v_hat"][int(m["fail_var"])]
-                    if int(m["fail_var"]) >= 0 else None},
+        "peak_torque": {f"tau_{i + 1}": _f(m.peak_tau[i]) for i in range(b.p)},
+        "s_c": {"initial": _f(m.s_c0), "peak": _f(m.peak_s_c), "final": _f(m.final_s_c),
+                "final_window_max": _f(m.window_max), "tolerance": _f(m.tol)},
+        "ise": _f(m.ise),
+        "last_time_above_tolerance": _f(m.last_above),
+        "decay_rate_s_c": _f(m.decay_rate),
+        "decay_rate_r2": _f(m.decay_r2),
+        "blow_up": {"happened": bool(m.blown_up), "t_fail": _f(m.t_fail),
+                    "block": ["q", "q_dot", "q_hat", "v_hat"][int(m.fail_var)]
+                    if int(m.fail_var) >= 0 else None},
         "integration": {
             "dt": b.dt, "substeps": b.substeps, "substeps_auto": b.substeps_auto, "h": h,
             "rho_estimate": _f(b.rho), "h_rho": _f(h * b.rho),
@@ -95,17 +96,16 @@ def run_built(b: Built):
     m, tr = simulate_built(b)
     confirmation = None
     h = b.dt / b.substeps
-    if bool(needs_confirmation(m["status"], h, b.rho)):
+    if bool(needs_confirmation(m.status, h, b.rho)):
         s1, s2 = confirmation_substeps(b.dt, b.substeps, b.rho)
         m1, _ = simulate_built(b, substeps=s1, record=False)
         m2, _ = simulate_built(b, substeps=s2, record=False)
-        final = rule_v2(m["status"], m["peak_s_c"], m1["status"], m1["peak_s_c"], m2["status"])
-        confirmation = {"rule": "v2 (RELIABILITY §0 item 3)", "raw_status": Status(int(m["status"])).name,
+        final = rule_v2(m.status, m.peak_s_c, m1.status, m1.peak_s_c, m2.status)
+        confirmation = {"rule": "v2 (docs/status.md)", "raw_status": Status(int(m.status)).name,
                         "substeps": [s1, s2],
-                        "status_at": [Status(int(m1["status"])).name, Status(int(m2["status"])).name],
-                        "peak_s_c_at": [_f(m1["peak_s_c"]), _f(m2["peak_s_c"])]}
-        m = dict(m)
-        m["status"] = np.asarray(final)
+                        "status_at": [Status(int(m1.status)).name, Status(int(m2.status)).name],
+                        "peak_s_c_at": [_f(m1.peak_s_c), _f(m2.peak_s_c)]}
+        m = dataclasses.replace(m, status=np.asarray(final))
     return m, tr, confirmation
 
 

@@ -1,6 +1,7 @@
 """Closed-loop correctness (issue 2): Lemma 2, the full-state loop (10)/(11), decoupling at
 K = 0, observer invariance, master-slave, RK4 order and agreement with scipy DOP853."""
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -94,7 +95,7 @@ def test_full_state_s_dynamics_and_lyapunov():
     dV = np.diff(Vs)
     assert np.all(dV <= V_INTEGRATION_TOL), dV.max()
     assert Vs[-1] < 0.5 * Vs[0]
-    assert int(m["status"]) in (Status.CONVERGED, Status.BOUNDED, Status.UNDECIDED)
+    assert int(m.status) in (Status.CONVERGED, Status.BOUNDED, Status.UNDECIDED)
 
 
 def test_zero_coupling_is_p_independent_trackers():
@@ -121,8 +122,8 @@ def test_observer_errors_stay_zero_with_exact_model_and_estimated_equals_full_st
     kw = dict(n_steps=2000, substeps=1, record_every=50)
     m, a = simulate_jit(prob, g, y0, 1e-3, H.THR, controller="observer", **kw)
     _, b = simulate_jit(prob, g, y0, 1e-3, H.THR, controller="full_state", **kw)
-    assert float(np.max(m["peak_q_tilde"])) < ROUNDOFF
-    assert float(np.max(m["peak_z"])) < ROUNDOFF * 100   # z ~ 1e-14 rad/s: round-off of x
+    assert float(np.max(m.peak_q_tilde)) < ROUNDOFF
+    assert float(np.max(m.peak_z)) < ROUNDOFF * 100   # z ~ 1e-14 rad/s: round-off of x
     np.testing.assert_allclose(a["q"], b["q"], atol=1e-9)
 
 
@@ -130,18 +131,18 @@ def test_observer_converges_from_velocity_estimate_error():
     """THEORY §10: z(0) = ((2,-2),(-1,1.5)) rad/s, low gains mu1 = 20, mu2 = 300 -> converges."""
     prob, g = H.problem(), H.gains(mu1=20.0, mu2=300.0)
     m, _ = simulate_jit(prob, g, H.state(z0=Z0), 1e-3, H.THR, n_steps=10000, substeps=1)
-    assert int(m["status"]) == Status.CONVERGED
-    assert float(np.max(m["final_z"])) < 1e-3
+    assert int(m.status) == Status.CONVERGED
+    assert float(np.max(m.final_z)) < 1e-3
     # THEORY §10: the decay is the s-mode rate of (10), about 1.39 1/s; 10 % covers the
     # envelope-fit bias of the 64-bin estimate.
-    assert abs(float(m["decay_rate"]) - 1.39) < 0.14
+    assert abs(float(m.decay_rate) - 1.39) < 0.14
 
 
 def test_master_slave_converges():
     prob, g = H.problem(), H.gains(topology="master_slave", k=5.0)
     m, _ = simulate_jit(prob, g, H.state(z0=Z0), 1e-3, H.THR, n_steps=10000, substeps=1)
-    assert int(m["status"]) == Status.CONVERGED
-    assert float(m["final_e_pair"][0]) < 1e-4
+    assert int(m.status) == Status.CONVERGED
+    assert float(m.final_e_pair[0]) < 1e-4
 
 
 # ---------------------------------------------------------------- RK4 against scipy DOP853

@@ -253,10 +253,9 @@ def loop_runs(ref):
 
     The single run is the engine's per-element computation (element_gains, sample_ic,
     run_element with a traced substep count and the engine's traced shared constants) under
-    one jit, without vmap: so only batching differs. (``simulate_jit`` takes substeps as a
-    static argument, which compiles a different loop, and eager ``sample_ic`` rounds
-    differently from the fused one, so it would test more than B7's vmap-vs-loop claim;
-    measured: it differs by ~1 ulp in s_c0.)"""
+    one jit, without vmap: so only batching differs. (Eager ``sample_ic`` rounds differently
+    from the fused one, so ``simulate_jit`` on eager initial states would test more than
+    B7's vmap-vs-loop claim; measured: it differs by ~1 ulp in s_c0.)"""
     cfg = S.load_sweep_config(SWEEP)
     ei = engine_inputs(cfg)
     b = ei.built

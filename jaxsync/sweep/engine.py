@@ -100,11 +100,11 @@ def run_element(k: dict, gains, xi, radius, substeps, *, family: str, n_steps: i
     y0 = S.state_from_xi(k["problem"].trajectory, xi, family)
     m, _ = simulate(k["problem"], gains, y0, k["dt"], k["thr"], controller=controller,
                     n_steps=n_steps, substeps=substeps)
-    return dict(status=m["status"], peak_s_c=m["peak_s_c"], final_s_c=m["final_s_c"],
-                s_c0=m["s_c0"], window_max=m["window_max"], decay_rate=m["decay_rate"],
-                ise=m["ise"], peak_tau=jnp.max(m["peak_tau"]), final_e=jnp.max(m["final_e"]),
-                peak_e_pair=jnp.max(m["peak_e_pair"]), t_fail=m["t_fail"],
-                fail_var=m["fail_var"], last_above=m["last_above"], radius=radius)
+    return dict(status=m.status, peak_s_c=m.peak_s_c, final_s_c=m.final_s_c,
+                s_c0=m.s_c0, window_max=m.window_max, decay_rate=m.decay_rate,
+                ise=m.ise, peak_tau=jnp.max(m.peak_tau), final_e=jnp.max(m.final_e),
+                peak_e_pair=jnp.max(m.peak_e_pair), t_fail=m.t_fail,
+                fail_var=m.fail_var, last_above=m.last_above, radius=radius)
 
 
 def rate_element(k: dict, gains, xi, *, family: str, controller: str):
