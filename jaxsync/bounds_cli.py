@@ -94,7 +94,7 @@ def compute_bounds(cfg, variant: str = "printed", eta0: float = 0.02) -> dict:
     # Bad input (ConfigError) propagates from these three: exit 2 in the CLI.
     _plant, model, exact, n = build_robot_team(cfg, dtype)
     traj = build_trajectory(cfg, n, dtype)
-    gains = build_gains(cfg, p, n, dtype)
+    _, gains = build_gains(cfg, p, n, dtype)
 
     errors = []
     T = float(cfg.simulation.T)

@@ -16,7 +16,9 @@ import numpy as np
 from .config import ConfigError, RunConfig
 from .coupling import coupling_gains, topology_pattern
 from .integrate import choose_substeps
+from .backend import ARRAY
 from .metrics import Thresholds
+from .robots.friction import friction_lipschitz
 from .trajectory import Constant, PelicanBenchmark, Sinusoids
 from .types import Disturbance, Friction, Gains, Problem, State, Team
 
@@ -40,9 +42,14 @@ class Built(NamedTuple):
     substeps_auto: bool
     record_every: int
     rho: float              # fastest closed-loop rate estimate [1/s]
+    rho_fric: float         # friction time scale at the initial configuration [1/s]
+    pattern: Any            # (p, p, n) coupling pattern: gains.K = gains.coupling * pattern
     p: int
     n: int
     dtype: Any
+
+
+team_terms = ARRAY.terms
 
 
 def _dtype(cfg: RunConfig):
@@ -130,7 +137,6 @@ def build_robot_team(cfg: RunConfig, dtype=jnp.float64):
         model_robots = plant_robots
     if mc.mass_scale != 1.0:
         model_robots = [r.scaled(mc.mass_scale) for r in model_robots]
-    model_fr = jax.tree_util.tree_map(lambda a: a, plant_fr)
     s = mc.friction_scale
     model_fr = Friction(B_v=plant_fr.B_v * s, B_f1=plant_fr.B_f1 * s, w1=plant_fr.w1,
                         B_f2=plant_fr.B_f2 * s, w2=plant_fr.w2)
@@ -166,7 +172,6 @@ def build_trajectory(cfg: RunConfig, n: int, dtype):
                                 omega=_vec(tc.omega, n, "trajectory.omega", dtype, dflt("omega")),
                                 a=_vec(tc.a, n, "trajectory.a", dtype, dflt("a")))
     if tc.kind == "sinusoids":
-        amp = np.asarray(tc.amp if tc.amp is not None else 0.0, dtype=float)
         if tc.amp is None or tc.freq is None:
             raise ConfigError("trajectory: kind sinusoids needs amp and freq")
         amp = np.atleast_2d(np.asarray(tc.amp, float))
@@ -194,7 +199,9 @@ def _pn(value, p, n, key, dtype):
         raise ConfigError(f"{key}: expected shape ({p}, {n}), got {arr.shape}") from None
 
 
-def build_gains(cfg: RunConfig, p: int, n: int, dtype) -> Gains:
+def build_gains(cfg: RunConfig, p: int, n: int, dtype):
+    """(Gains, coupling pattern (p, p, n)): K = coupling * pattern, the pattern of the
+    topology (docs/conventions.md) broadcast over joints."""
     gc, cc = cfg.gains, cfg.coupling
     if cc.topology == "master_slave" and not 0 <= cc.master < p:
         raise ConfigError(f"coupling.master: {cc.master} is not a robot index (0..{p - 1})")
@@ -205,8 +212,10 @@ def build_gains(cfg: RunConfig, p: int, n: int, dtype) -> Gains:
     if pattern.ndim == 3 and pattern.shape[2] != n:
         raise ConfigError(f"coupling.matrix: expected shape ({p}, {p}) or ({p}, {p}, {n}), got "
                           f"{pattern.shape}")
-    K = coupling_gains(jnp.asarray(pattern, dtype), jnp.asarray(gc.coupling, dtype), n)
-    return Gains(K_p=jnp.asarray(_per_robot(gc.K_p, p, "gains.K_p"), dtype),
+    A = pattern[..., None] if pattern.ndim == 2 else pattern
+    pattern = jnp.asarray(np.broadcast_to(A, (p, p, n)), dtype)
+    K = coupling_gains(pattern, jnp.asarray(gc.coupling, dtype), n)
+    return pattern, Gains(K_p=jnp.asarray(_per_robot(gc.K_p, p, "gains.K_p"), dtype),
                  K_d=jnp.asarray(_per_robot(gc.K_d, p, "gains.K_d"), dtype),
                  mu1=jnp.asarray(gc.mu1, dtype), mu2=jnp.asarray(gc.mu2, dtype), K=K,
                  friction_comp=jnp.asarray(1.0 if gc.friction_compensation else 0.0, dtype))
@@ -226,14 +235,25 @@ def initial_state(trajectory, e0, e_dot0, observer: str, q_tilde0=None, z0=None)
     return State(q=q, q_dot=q_dot, q_hat=q - q_tilde0, v_hat=q_dot - z0)
 
 
+def friction_rate(problem: Problem, q) -> float:
+    """The friction time scale [1/s] at configuration q (p, n): the largest spectral radius of
+    M_i(q_i)^-1 diag(L_f,i), L_f = B_v + |B_f1| w1 + |B_f2| w2 the friction's Lipschitz constant
+    per joint (the q_dot-Jacobian of the plant at zero speed, where tanh is steepest; a
+    sampled closed-loop Jacobian can miss it). 0 for a frictionless plant."""
+    L_f = np.asarray(friction_lipschitz(problem.plant.friction))            # (p, n)
+    if not np.any(L_f > 0):
+        return 0.0
+    M = np.asarray(team_terms(problem.plant, q).M)
+    return float(max(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M[i], np.diag(L_f[i])))))
+                     for i in range(M.shape[0])))
+
+
 def stiffness_estimate(problem: Problem, gains: Gains, y0: State, T: float, controller: str,
                        samples: int = 8) -> float:
     """Fastest closed-loop rate rho [1/s]: the max spectral radius of the closed-loop Jacobian
     at the initial state and at ``samples`` points on the desired trajectory (observer exact),
     and the friction stiffness rho(M^-1 diag(L_f)) with L_f = B_v + |B_f1| w1 + |B_f2| w2
     (tanh friction is steepest at zero speed, which a sampled Jacobian can miss)."""
-    from .control import team_terms
-    from .robots.friction import friction_lipschitz
     from .rate import closed_loop_rate
 
     rate = jax.jit(closed_loop_rate, static_argnames=("controller",))
@@ -246,17 +266,9 @@ def stiffness_estimate(problem: Problem, gains: Gains, y0: State, T: float, cont
         qd = jnp.broadcast_to(q_dot_d, y0.q.shape)
         y = State(q=q, q_dot=qd, q_hat=q, v_hat=qd)
         rhos.append(float(rate(problem, gains, y, tt, controller=controller)))
-    # Friction: spectral radius of M^-1 diag(L_f) (the q_dot-Jacobian of the plant at zero
-    # speed, where tanh is steepest), at the initial configuration and along q_d.
-    L_f = np.asarray(friction_lipschitz(problem.plant.friction))            # (p, n)
-    if np.any(L_f > 0):
-        qs = [y0.q] + [jnp.broadcast_to(problem.trajectory.evaluate(jnp.asarray(t, y0.q.dtype))[0],
-                                        y0.q.shape) for t in np.linspace(0.0, T, samples)]
-        for q in qs:
-            M = np.asarray(team_terms(problem.plant, q).M)
-            for i in range(M.shape[0]):
-                lam = np.linalg.eigvals(np.linalg.solve(M[i], np.diag(L_f[i])))
-                rhos.append(float(np.max(np.abs(lam))))
+    qs = [y0.q] + [jnp.broadcast_to(problem.trajectory.evaluate(jnp.asarray(t, y0.q.dtype))[0],
+                                    y0.q.shape) for t in np.linspace(0.0, T, samples)]
+    rhos += [friction_rate(problem, q) for q in qs]
     finite = [r for r in rhos if math.isfinite(r)]
     return max(finite) if finite else math.inf
 
@@ -273,7 +285,7 @@ def build(cfg: RunConfig) -> Built:
                        phase=_pn(dc.phase, p, n, "disturbance.phase", dtype))
     problem = Problem(plant=plant, model=model, trajectory=traj, disturbance=dist,
                       exact_model=exact)
-    gains = build_gains(cfg, p, n, dtype)
+    pattern, gains = build_gains(cfg, p, n, dtype)
     ic = cfg.initial
     y0 = initial_state(traj, _pn(ic.e0, p, n, "initial.e0", dtype),
                        _pn(ic.e_dot0, p, n, "initial.e_dot0", dtype), ic.observer,
@@ -290,4 +302,5 @@ def build(cfg: RunConfig) -> Built:
                      window=cfg.verdict.window, cap=sc.blowup_cap)
     return Built(problem=problem, gains=gains, y0=y0, thresholds=thr,
                  controller=cfg.controller.type, dt=sc.dt, n_steps=n_steps, substeps=substeps,
-                 substeps_auto=auto, record_every=record_every, rho=rho, p=p, n=n, dtype=dtype)
+                 substeps_auto=auto, record_every=record_every, rho=rho,
+                 rho_fric=friction_rate(problem, y0.q), pattern=pattern, p=p, n=n, dtype=dtype)

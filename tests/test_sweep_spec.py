@@ -256,17 +256,25 @@ def test_gain_values_lexicographic(tmp_path):
         S.gain_values(cfg, np.array([24]))
 
 
-def test_resolved_gains_scale_and_per_robot(tmp_path):
+def test_sweep_gains_scale_and_per_robot(tmp_path):
+    """The gains of every gain point come from the one definition of an element's gains."""
+    from jaxsync.build import build
+    from jaxsync.sweep.engine import sweep_gains
+
+    def gains(cfg):
+        b = build(cfg.base)
+        return jax.tree_util.tree_map(np.asarray, sweep_gains(cfg, b, b.pattern)), b
+
     cfg = _load(tmp_path, _sweep("  gains.K_p: {list: [3, 4]}\n  gains.scale: {list: [1, 10]}\n"))
-    g = S.resolved_gains(cfg, np.arange(4))
-    np.testing.assert_array_equal(g["K_p"], [[3, 3], [3, 3], [4, 4], [4, 4]])  # all robots alike
-    np.testing.assert_array_equal(g["K_d"], [[1, 1], [10, 10], [1, 1], [10, 10]])
-    np.testing.assert_array_equal(g["mu1"], [50.25, 502.5, 50.25, 502.5])
-    np.testing.assert_array_equal(g["mu2"], [6700.0, 67000.0, 6700.0, 67000.0])
-    np.testing.assert_array_equal(g["coupling"], [1.0] * 4)
+    g, b = gains(cfg)
+    np.testing.assert_array_equal(g.K_p, [[3, 3], [3, 3], [4, 4], [4, 4]])  # all robots alike
+    np.testing.assert_array_equal(g.K_d, [[1, 1], [10, 10], [1, 1], [10, 10]])
+    np.testing.assert_array_equal(g.mu1, [50.25, 502.5, 50.25, 502.5])
+    np.testing.assert_array_equal(g.mu2, [6700.0, 67000.0, 6700.0, 67000.0])
+    np.testing.assert_array_equal(g.K, np.broadcast_to(np.asarray(b.gains.K), (4,) + b.gains.K.shape))
     # scale composes with a swept mu1
     c2 = _load(tmp_path, _sweep("  gains.mu1: {list: [2, 3]}\n  gains.scale: {list: [5]}\n"))
-    np.testing.assert_array_equal(S.resolved_gains(c2, np.arange(2))["mu1"], [10.0, 15.0])
+    np.testing.assert_array_equal(gains(c2)[0].mu1, [10.0, 15.0])
 
 
 def test_overrides(tmp_path):

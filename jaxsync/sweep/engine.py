@@ -378,16 +378,18 @@ def _choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric):
 MAX_AUTO_SUBSTEPS = 64
 
 
-def _friction_rate(built) -> float:
-    from ..build import stiffness_estimate  # noqa: F401  (documented there)
-    from ..control import team_terms
-    from ..robots.friction import friction_lipschitz
-    L_f = np.asarray(friction_lipschitz(built.problem.plant.friction))
-    if not np.any(L_f > 0):
-        return 0.0
-    M = np.asarray(team_terms(built.problem.plant, built.y0.q).M)
-    return float(max(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M[i], np.diag(L_f[i])))))
-                     for i in range(M.shape[0])))
+def sweep_gains(cfg, built, pattern):
+    """The Gains of every gain point of a sweep (leaves with a leading axis of n_gain_points),
+    from the one definition of a swept element's gains (element_gains)."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import spec as S
+    vals = S.gain_values(cfg, np.arange(S.n_gain_points(cfg)))
+    one = lambda v: element_gains(built.gains, pattern, v)
+    if not vals:
+        return jax.tree_util.tree_map(lambda a: a[None], one({}))
+    return jax.jit(jax.vmap(one))({k: jnp.asarray(v, built.dtype) for k, v in vals.items()})
 
 
 def per_gain_theorem3(cfg, built, pattern):
@@ -404,19 +406,16 @@ def per_gain_theorem3(cfg, built, pattern):
     V_M = velocity_bound(built.problem.trajectory, cfg.base.simulation.T)
     consts = B.team_model_constants(built.problem.model.robot, V_M, p=p)
     bc = B.BoundConstants.from_model_constants(consts)
-    nG = S.n_gain_points(cfg)
-    rg = S.resolved_gains(cfg, np.arange(nG))
     variant, eta0 = cfg.thm3.variant, cfg.thm3.eta0
-    Kpat = jnp.asarray(np.asarray(pattern))
+    G = sweep_gains(cfg, built, pattern)
 
-    def one(K_p, K_d, mu1, mu2, k):
-        return B.theorem3_margin(bc, dict(K_p=K_p, K_d=K_d, mu1=mu1, mu2=mu2, K=k * Kpat),
+    def one(g):
+        return B.theorem3_margin(bc, dict(K_p=g.K_p, K_d=g.K_d, mu1=g.mu1, mu2=g.mu2, K=g.K),
                                  eta0=eta0, variant=variant)
 
-    margin, binding = jax.jit(jax.vmap(one))(*(jnp.asarray(rg[k]) for k in
-                                               ("K_p", "K_d", "mu1", "mu2", "coupling")))
-    base_K_d = np.asarray(cfg.base.gains.K_d, float) * np.ones(p)
-    Kb = float(cfg.base.gains.coupling) * np.asarray(pattern)
+    margin, binding = jax.jit(jax.vmap(one))(G)
+    base_K_d = np.asarray(built.gains.K_d, float)
+    Kb = np.asarray(built.gains.K, float)
     if eta0 is None:
         mu1s = float(np.max(B.mu1_inf(bc, base_K_d, Kb, variant=variant)))
         mu1_label = "mu1_inf (43) at eta0 -> 0"
@@ -431,17 +430,11 @@ def sweep_inputs(cfg, built):
     """What a sweep (or a radius study) derives from its config before the chunk program:
     (swept paths, coupling pattern (p, p, n), IC root key, friction time scale rho_fric,
     RK4 substeps per dt: the config's, or the sweep-wide choice for ``substeps: auto``)."""
-    import jax.numpy as jnp
-
-    from ..coupling import topology_pattern
     from . import spec as S
     paths = tuple(a.path for a in cfg.axes)
-    cc = cfg.base.coupling
-    A = topology_pattern(cc.topology, built.p, cc.master, cc.matrix)
-    A = A[..., None] if A.ndim == 2 else A
-    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
+    pattern = built.pattern
     root_key = S.ic_root_key(cfg.initial)
-    rho_fric = _friction_rate(built)
+    rho_fric = built.rho_fric
     substeps = (_choose_substeps(cfg, built, pattern, paths, root_key, cfg.initial, rho_fric)
                 if built.substeps_auto else built.substeps)
     return paths, pattern, root_key, rho_fric, substeps

@@ -83,7 +83,7 @@ __all__ = [
     "load_sweep_config", "load_sweep_string", "sweep_from_mapping", "sweep_fingerprint",
     "config_dict", "dump_sweep_yaml",
     "n_gain_points", "n_ic", "n_total", "grid_shape", "dims", "axis_lengths", "gain_values",
-    "resolved_gains", "ic_radii",
+    "ic_radii",
     "ic_root_key", "ic_radius_direction", "sample_ic", "sample_ics", "state_from_xi",
     "estimate", "check_size",
 ]
@@ -633,29 +633,6 @@ def gain_values(cfg: SweepConfig, gain_index) -> dict:
         return {a.path: a.values[idx] for a in cfg.axes}
     sub = np.unravel_index(idx, axis_lengths(cfg))
     return {a.path: a.values[s] for a, s in zip(cfg.axes, sub)}
-
-
-def resolved_gains(cfg: SweepConfig, gain_index) -> dict:
-    """Effective gains at each gain index, as float64 arrays: K_p, K_d (..., p), mu1, mu2,
-    coupling (...). Swept K_p/K_d set all robots alike; gains.scale multiplies K_d, mu1, mu2."""
-    idx = np.asarray(gain_index, dtype=np.int64)
-    vals = gain_values(cfg, idx)
-    g, p = cfg.base.gains, cfg.base.robots.count
-    out = {}
-    for name in ("K_p", "K_d"):
-        base = np.broadcast_to(np.asarray(getattr(g, name), np.float64), (p,))
-        v = vals.get(f"gains.{name}")
-        out[name] = (np.broadcast_to(base, idx.shape + (p,)).copy() if v is None
-                     else np.repeat(v[..., None], p, axis=-1))
-    for name in ("mu1", "mu2", "coupling"):
-        v = vals.get(f"gains.{name}")
-        out[name] = np.full(idx.shape, float(getattr(g, name))) if v is None else v.copy()
-    s = vals.get("gains.scale")
-    if s is not None:
-        out["K_d"] = out["K_d"] * s[..., None]
-        out["mu1"] = out["mu1"] * s
-        out["mu2"] = out["mu2"] * s
-    return out
 
 
 def ic_radii(spec: InitialSpec) -> np.ndarray:
