@@ -13,7 +13,8 @@ Robustness: once the config is valid, nothing the numbers do makes this command 
 infeasible requirement (e.g. mu1 below mu1*, no eta0 > 0 left) is reported as "infeasible"
 (None in the JSON, which is written with ``allow_nan=False``), and a failing step is reported
 as an error value with the rest of the report still produced. Non-finite ``eta0`` is bad input
-(exit 2); eta0 <= 0 is reported as a violated condition (23).
+(exit 2); eta0 <= 0 is reported as a violated condition (23) by :func:`bounds_for_config`, while
+the command line refuses it (`--eta0` must be a finite number > 0, exit 2).
 """
 from __future__ import annotations
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import enum
 
-import numpy as np
 
 __all__ = [
     "Status", "STATUS_MEANINGS", "STATUS_GROUPS",
@@ -22,7 +21,7 @@ __all__ = [
     "EXIT_INTERRUPTED", "EXIT_MEANINGS",
     "THM3_VARIANTS", "THM3_VARIANT_MEANINGS", "TOPOLOGIES", "CONTROLLERS", "TRAJECTORY_KINDS",
     "OBSERVER_STARTS", "FAMILY_DOF", "ROBOT_FAMILY_NAMES", "SWEEPABLE", "RESULT_FIELDS",
-    "HEATMAP_COLORS",
+    "HEATMAP_COLORS", "MAX_CONFIRM_SUBSTEPS",
 ]
 
 
@@ -124,14 +123,18 @@ ROBOT_FAMILY_NAMES = tuple(FAMILY_DOF)
 #: Gain paths a sweep may vary; gains.scale multiplies K_d, mu1 and mu2 jointly.
 SWEEPABLE = ("gains.K_p", "gains.K_d", "gains.mu1", "gains.mu2", "gains.coupling", "gains.scale")
 
+#: finer-step confirmations above this many substeps per dt are not run (sweeps and jaxsync
+#: run); such runs keep UNDER_RESOLVED (bounded) or UNDECIDED (blown up) instead of an
+#: unconfirmed verdict (docs/status.md).
+MAX_CONFIRM_SUBSTEPS = 1024
 #: Per-run arrays written to every chunk and to results.nc, with their dtypes (layout:
 #: docs/sweeps.md).
 RESULT_FIELDS = {
-    "status": np.uint8, "peak_s_c": np.float64, "final_s_c": np.float64, "s_c0": np.float64,
-    "window_max": np.float64, "decay_rate": np.float64, "ise": np.float64,
-    "peak_tau": np.float64, "final_e": np.float64, "peak_e_pair": np.float64,
-    "t_fail": np.float64, "fail_var": np.int8, "last_above": np.float64, "h_rho": np.float64,
-    "raw_status": np.uint8, "confirmed": np.uint8, "substeps": np.int32,
+    "status": "uint8", "peak_s_c": "float64", "final_s_c": "float64", "s_c0": "float64",
+    "window_max": "float64", "decay_rate": "float64", "ise": "float64",
+    "peak_tau": "float64", "final_e": "float64", "peak_e_pair": "float64",
+    "t_fail": "float64", "fail_var": "int8", "last_above": "float64", "h_rho": "float64",
+    "raw_status": "uint8", "confirmed": "uint8", "substeps": "int32",
 }
 
 #: The colourings ``jaxsync plot --color`` offers (jaxsync.plots.heatmap), the default first.

@@ -17,8 +17,8 @@ from .backend import COMPONENT, split, stack
 from .closed_loop import KERNELS, make_context
 from .coupling import coupling_matrix_inverse
 from .integrate import rk4_step
-from .metrics import (DEFAULT_METRICS, N_ENV, Guard, RunMetrics, StepInfo, Thresholds, classify,
-                      envelope_bins, observe)
+from .metrics import (DEFAULT_METRICS, N_ENV, Guard, StepInfo, Thresholds, classify, envelope_bins,
+                      observe)
 from .types import State
 
 __all__ = ["simulate", "simulate_jit", "Record", "state_finite", "state_to_lists",

@@ -1,8 +1,7 @@
 """jaxsync.sweep.store: atomic chunks, resume, kill -9, corruption, lock, disk full, assembly.
 
-The store contract of docs/reliability.md. A toy "compute" (numpy, arrays = f(global index))
-stands in for the engine; the kill tests run it in a subprocess that imports the store from
-this checkout (no jax import).
+Kill/resume, corruption, lock, disk full, assembly (docs/reliability.md). A toy "compute" (numpy, arrays = f(global index)) stands in for
+the engine; the kill tests run it in a subprocess that loads the store package by path (no jax import).
 """
 import errno
 import json
@@ -44,7 +43,7 @@ SID = "sha256:toy-sweep-0001"
 YAML = "name: toy\ngains:\n  mu1: {geomspace: [10, 1.0e+4, 64]}\n"
 CFG = {"name": "toy", "gains": {"mu1": {"geomspace": [10, 1e4, 64]}, "mu2": 100.0}}
 PROV = {"argv": ["jaxsync", "sweep", "toy.yaml"], "seed": 0, "versions": {"numpy": np.__version__}}
-STORE_PY = str(Path(st.__file__).resolve())
+STORE_PY = str(Path(st.__file__).resolve())   # the store package's __init__.py
 
 
 def make(out, cs, n=64, sweep_id=SID):
@@ -105,7 +104,7 @@ def covered_exactly_once(out, n):
 RUNNER = TOY_SRC + r'''
 import importlib, json, os, resource, sys, time
 from pathlib import Path
-sys.path.insert(0, str(Path(sys.argv[1]).parents[2]))   # the checkout that holds store.py
+sys.path.insert(0, str(Path(sys.argv[1]).parents[3]))   # the checkout: jaxsync/sweep/store/__init__.py
 st = importlib.import_module("jaxsync.sweep.store")
 assert "jax" not in sys.modules
 
@@ -263,7 +262,7 @@ def test_kill9_three_times_then_resume(tmp_path, seed):
 
 
 def test_naive_writer_would_be_caught(tmp_path):
-    """Harness check (RELIABILITY §0 item 8): a chunk truncated in place is not trusted."""
+    """Harness check: a chunk truncated in place is not trusted."""
     out = tmp_path / "out"
     run(out, 8)
     f = out / "chunks" / "chunk_000000008_000000016.npz"
@@ -513,7 +512,7 @@ def test_disk_full_at_chunk_k_then_resume(tmp_path, monkeypatch, where):
             return real(src, dst, *a, **kw)
         monkeypatch.setattr(os, "replace", fake_replace)
     else:
-        real = st._write_npz
+        real = st.chunks._write_npz
 
         def fake_write(fh, payload):
             calls["n"] += 1
@@ -521,7 +520,7 @@ def test_disk_full_at_chunk_k_then_resume(tmp_path, monkeypatch, where):
                 fh.write(b"PK\x03\x04 half a chunk")
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
             return real(fh, payload)
-        monkeypatch.setattr(st, "_write_npz", fake_write)
+        monkeypatch.setattr(st.chunks, "_write_npz", fake_write)
     with pytest.raises(StoreError) as ei:
         run(out, 8)
     e = ei.value
@@ -537,16 +536,16 @@ def test_readonly_mid_run_is_exit_3(tmp_path, monkeypatch):
     out = tmp_path / "out"
     s = make(out, 8).open(YAML, CFG, PROV)
     s.write_chunk(0, toy(np.arange(8)))
-    real = tempfile.mkstemp
+    real = st.chunks.tempfile.mkstemp
 
     def ro_mkstemp(*a, **kw):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), kw.get("dir"))
-    monkeypatch.setattr(tempfile, "mkstemp", ro_mkstemp)
+    monkeypatch.setattr(st.chunks.tempfile, "mkstemp", ro_mkstemp)
     with pytest.raises(StoreError) as ei:
         s.write_chunk(8, toy(np.arange(8, 16)))
     assert ei.value.exit_code == 3 and "cannot write chunk 1 (runs 8..16)" in str(ei.value)
     assert "Read-only file system" in str(ei.value)
-    monkeypatch.setattr(tempfile, "mkstemp", real)
+    monkeypatch.setattr(st.chunks.tempfile, "mkstemp", real)
     s.close()
     assert run(out, 8) == 7
     assert_bitwise(load(out), expected())
@@ -693,3 +692,51 @@ def test_graceful_interrupt_second_signal_forces():
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(2)
     assert signal.getsignal(signal.SIGINT) is prev
+
+
+def _wait_for(cond, timeout=2.0):
+    t0 = time.time()
+    while not cond() and time.time() - t0 < timeout:
+        time.sleep(0.005)
+    return cond()
+
+
+def test_signal_before_the_engine_is_adopted_by_graceful_interrupt():
+    """The CLI installs the handlers first thing; a signal during the start-up is only
+    recorded (never raised inside whatever C callback runs then) and the engine's
+    GracefulInterrupt sees it, so the sweep stops before its first chunk."""
+    from jaxsync.sweep.store import signals
+    prev = signal.getsignal(signal.SIGTERM)
+    assert signals.install()
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert _wait_for(lambda: signals.received() == signal.SIGTERM)
+        with GracefulInterrupt() as gi:
+            assert gi.requested and gi.exit_code == 143
+        assert signals.installed()                   # still the CLI's handlers
+    finally:
+        signals.uninstall()
+    assert signal.getsignal(signal.SIGTERM) is prev
+
+
+def test_non_graceful_mode_stops_at_the_first_signal():
+    """Commands without a chunk boundary (run, bounds, plot) stop at the first signal."""
+    from jaxsync.sweep.store import TerminatedBySignal, signals
+    signals.install()
+    try:
+        signals.set_graceful(False)
+        with pytest.raises(TerminatedBySignal) as ei:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(2)
+        assert ei.value.code == 143 and signals.received() == signal.SIGTERM
+    finally:
+        signals.uninstall()
+
+
+def test_store_package_imports_without_numpy():
+    """The CLI imports the signal module before anything else: no numpy, no jax."""
+    code = ("import sys; import jaxsync.sweep.store.signals; "
+            "print('numpy' in sys.modules, 'jax' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(Path(STORE_PY).parents[3])))
+    assert r.stdout.split() == ["False", "False"], r.stderr
