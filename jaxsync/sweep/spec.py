@@ -71,10 +71,10 @@ import numpy as np
 
 from .. import _yaml
 from ..codes import FAMILY_DOF, RESULT_FIELDS, SWEEPABLE, THM3_VARIANTS
-from ..config import (ConfigError, RunConfig, _f, _section, apply_overrides, register_rules,
-                      to_dict, validate)
-from ..config import (_copy_tree, _describe, _err, _key_loc, _relabel, _short, _suggest,
-                      _to_float, _to_int, _v_float)
+from ..config import RunConfig, to_dict
+from ..schema import (ConfigError, apply_overrides, check_float, copy_tree, describe, error,
+                      key_location, register_rules, relabel, section, setting, shorten, suggest,
+                      to_float, to_int, validate)
 
 __all__ = [
     "SweepConfig", "SweepFile", "Axis", "InitialSpec", "ICScale", "Thm3Spec", "EngineSpec",
@@ -121,10 +121,10 @@ _SCALE_META = dict(kind="float", check="positive",
 class ICScale:
     """Nominal unit of each error block (THEORY §8 step 2: 1 rad, 1 rad/s)."""
 
-    e: float = _f(1.0, "float", "nominal unit of e = q - q_d [rad]", check="positive")
-    e_dot: float = _f(1.0, "float", "nominal unit of e_dot [rad/s]", check="positive")
-    q_tilde: float = _f(1.0, "float", "nominal unit of q_tilde = q - q_hat [rad]", check="positive")
-    z: float = _f(1.0, "float", "nominal unit of z = q_dot - v_hat [rad/s]", check="positive")
+    e: float = setting(1.0, "float", "nominal unit of e = q - q_d [rad]", check="positive")
+    e_dot: float = setting(1.0, "float", "nominal unit of e_dot [rad/s]", check="positive")
+    q_tilde: float = setting(1.0, "float", "nominal unit of q_tilde = q - q_hat [rad]", check="positive")
+    z: float = setting(1.0, "float", "nominal unit of z = q_dot - v_hat [rad/s]", check="positive")
 
 
 @dataclass(frozen=True)
@@ -132,31 +132,31 @@ class InitialSpec:
     """The initial-condition family: ``len(radii) * count`` ICs, c = r_idx * count + d_idx.
     ``radii`` is a tuple after loading (the spec is hashable, a static jit argument)."""
 
-    family: str = _f("full", "str", "full (all of e, e_dot, q_tilde, z random) or realistic "
-                     "(q_hat = q, v_hat = 0: q_tilde = 0, z = q_dot)", choices=IC_FAMILIES)
-    radii: Any = _f([0.5], "array", "error-space radii (in nominal units)", shape=("r",),
-                    check="positive")
-    count: int = _f(8, "int", "directions per radius", check="positive", max=10**7)
-    seed: int = _f(0, "int", "seed of the IC root key", check="nonneg", max=2**32 - 1)
-    scale: ICScale = _section(ICScale, "nominal unit of each block")
+    family: str = setting("full", "str", "full (all of e, e_dot, q_tilde, z random) or realistic "
+                          "(q_hat = q, v_hat = 0: q_tilde = 0, z = q_dot)", choices=IC_FAMILIES)
+    radii: Any = setting([0.5], "array", "error-space radii (in nominal units)", shape=("r",),
+                         check="positive")
+    count: int = setting(8, "int", "directions per radius", check="positive", max=10**7)
+    seed: int = setting(0, "int", "seed of the IC root key", check="nonneg", max=2**32 - 1)
+    scale: ICScale = section(ICScale, "nominal unit of each block")
 
 
 @dataclass(frozen=True)
 class Thm3Spec:
-    variant: str = _f("printed", "str", "Theorem 3 bound variant (jaxsync.bounds)",
-                      choices=THM3_VARIANTS)
-    eta0: Optional[float] = _f(None, "float", "fixed eta0 for the margin (null = best eta0)",
-                               check="positive")
+    variant: str = setting("printed", "str", "Theorem 3 bound variant (jaxsync.bounds)",
+                           choices=THM3_VARIANTS)
+    eta0: Optional[float] = setting(None, "float", "fixed eta0 for the margin (null = best eta0)",
+                                    check="positive")
 
 
 @dataclass(frozen=True)
 class EngineSpec:
-    chunk_size: int = _f(256, "int", "runs per jit(vmap) call, split over the devices (not "
-                         "result-affecting; about 1000 per device is the fastest on CPU, "
-                         "smaller chunks save progress more often)",
-                         check="positive", max=2**24)
-    substeps: Any = _f(None, "int_or_auto", "RK4 steps per dt or auto; replaces the base's "
-                       "simulation.substeps (null = keep it)")
+    chunk_size: int = setting(256, "int", "runs per jit(vmap) call, split over the devices (not "
+                              "result-affecting; about 1000 per device is the fastest on CPU, "
+                              "smaller chunks save progress more often)",
+                              check="positive", max=2**24)
+    substeps: Any = setting(None, "int_or_auto", "RK4 steps per dt or auto; replaces the base's "
+                            "simulation.substeps (null = keep it)")
 
 
 @dataclass(frozen=True)
@@ -164,33 +164,29 @@ class SweepFile:
     """The sweep file as written (validated field by field); :class:`SweepConfig` is the
     resolved form."""
 
-    name: str = _f("sweep", "str", "name of the sweep")
-    description: str = _f("", "str", "free text")
-    base: Any = _f(None, "any", "run config path (relative to the sweep file) or inline mapping")
-    set: Any = _f(None, "any", "overrides of the base config: dotted key -> value")
-    axes: Any = _f(None, "any", "swept axes: dotted path -> {geomspace|linspace|list: ...}")
-    combine: str = _f("grid", "str", "grid (cartesian product) or zip (same index into every "
-                      "axis)", choices=COMBINES)
-    initial: InitialSpec = _section(InitialSpec, "initial-condition family")
-    verdict: Optional[dict] = _f(None, "mapping", "verdict thresholds (replace the base's)",
-                                 keys=("tol_abs", "tol_rel", "window"))
-    thm3: Thm3Spec = _section(Thm3Spec, "per-gain Theorem 3 margin options")
-    engine: EngineSpec = _section(EngineSpec, "engine settings")
-
-
-def _sweep_dims(tree: dict) -> dict:
-    return {}
+    name: str = setting("sweep", "str", "name of the sweep")
+    description: str = setting("", "str", "free text")
+    base: Any = setting(None, "any", "run config path (relative to the sweep file) or inline mapping")
+    set: Any = setting(None, "any", "overrides of the base config: dotted key -> value")
+    axes: Any = setting(None, "any", "swept axes: dotted path -> {geomspace|linspace|list: ...}")
+    combine: str = setting("grid", "str", "grid (cartesian product) or zip (same index into every "
+                           "axis)", choices=COMBINES)
+    initial: InitialSpec = section(InitialSpec, "initial-condition family")
+    verdict: Optional[dict] = setting(None, "mapping", "verdict thresholds (replace the base's)",
+                                      keys=("tol_abs", "tol_rel", "window"))
+    thm3: Thm3Spec = section(Thm3Spec, "per-gain Theorem 3 margin options")
+    engine: EngineSpec = section(EngineSpec, "engine settings")
 
 
 def _sweep_checks(tree: dict, path: str, where) -> None:
     ic = tree["initial"]
     total = len(ic["radii"]) * ic["count"]
     if total > MAX_IC:
-        raise _err("initial.count", f"len(radii) * count = {total} initial conditions is more "
-                   f"than {MAX_IC}", where("initial.count") or where("initial.radii"))
+        raise error("initial.count", f"len(radii) * count = {total} initial conditions is more "
+                    f"than {MAX_IC}", where("initial.count") or where("initial.radii"))
 
 
-register_rules(SweepFile, _sweep_dims, _sweep_checks)
+register_rules(SweepFile, _sweep_checks)
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,10 +247,10 @@ class SweepConfig:
 def _unknown_axis(key, full: str, loc) -> ConfigError:
     s = None
     if isinstance(key, str):
-        s = _suggest(key, SWEEPABLE)
+        s = suggest(key, SWEEPABLE)
         if s is None:
             short = {p.split(".", 1)[1]: p for p in SWEEPABLE}
-            s = short.get(key) or (short.get(_suggest(key, list(short)) or ""))
+            s = short.get(key) or (short.get(suggest(key, list(short)) or ""))
     hint = f"did you mean {s}?" if s else f"sweepable: {', '.join(SWEEPABLE)}"
     return ConfigError(f"{full}: unknown sweep axis {key!r} ({hint})", key=full, location=loc)
 
@@ -279,7 +275,7 @@ def _parse_override(ov):
         raise ConfigError(f"override {ov!r}: expected key.path=value (e.g. initial.count=4)")
     keypath, text = ov.split("=", 1)
     keypath = keypath.strip()
-    where = f"override {_short(repr(ov), 80)}"
+    where = f"override {shorten(repr(ov), 80)}"
     segs = keypath.split(".")
     if not keypath or any(not s for s in segs):
         raise ConfigError("expected key.path=value with a dotted key path", location=where)
@@ -288,7 +284,7 @@ def _parse_override(ov):
     except _yaml.YAMLInputError as e:
         raise ConfigError(f"{keypath}: cannot parse the value: {e.problem}", key=keypath,
                           location=where) from None
-    _relabel(value, where)
+    relabel(value, where)
     return keypath, segs, value, where
 
 
@@ -299,15 +295,15 @@ def _child_mapping(out, name: str, where: str):
         out[name] = node
         out.key_locs[name] = where
     elif not isinstance(node, Mapping):
-        raise ConfigError(f"cannot override inside {name}: it is {_describe(node)}, not a "
+        raise ConfigError(f"cannot override inside {name}: it is {describe(node)}, not a "
                           "mapping", key=name, location=where)
     return node
 
 
 def _apply_sweep_overrides(raw, overrides: Iterable[str]):
     """``set.``/``axes.`` overrides go into those mappings (their keys are dotted paths);
-    everything else through :func:`jaxsync.config.apply_overrides` with the sweep schema."""
-    out = _copy_tree(raw)
+    everything else through :func:`jaxsync.schema.apply_overrides` with the sweep schema."""
+    out = copy_tree(raw)
     if isinstance(overrides, str):
         overrides = [overrides]
     rest = []
@@ -339,45 +335,45 @@ def _base_overrides(raw, sf: SweepFile, loc) -> list:
     out = []
     s = raw.get("set")
     if s is not None:
-        sloc = _key_loc(raw, "set", loc)
+        sloc = key_location(raw, "set", loc)
         if not isinstance(s, Mapping):
-            raise _err("set", f"expected a mapping of dotted key: value (e.g. simulation.T: 6.0),"
-                       f" got {_describe(s)}", sloc)
+            raise error("set", f"expected a mapping of dotted key: value (e.g. simulation.T: 6.0),"
+                        f" got {describe(s)}", sloc)
         for k, v in s.items():
-            kloc = _key_loc(s, k, sloc)
+            kloc = key_location(s, k, sloc)
             if not isinstance(k, str) or not k.strip():
-                raise _err("set", f"key {k!r} is not a dotted key path (quote it?)", kloc)
+                raise error("set", f"key {k!r} is not a dotted key path (quote it?)", kloc)
             out.append((k, v, kloc))
     if sf.verdict is not None:
         vraw = raw["verdict"]
         for k in vraw:
-            out.append((f"verdict.{k}", vraw[k], _key_loc(vraw, k, loc)))
+            out.append((f"verdict.{k}", vraw[k], key_location(vraw, k, loc)))
     if sf.engine.substeps is not None:
         eraw = raw["engine"]
-        out.append(("simulation.substeps", eraw["substeps"], _key_loc(eraw, "substeps", loc)))
+        out.append(("simulation.substeps", eraw["substeps"], key_location(eraw, "substeps", loc)))
     return out
 
 
 def _load_base(raw, sf: SweepFile, base_dir: str, loc):
-    bloc = _key_loc(raw, "base", loc)
+    bloc = key_location(raw, "base", loc)
     b = raw.get("base")
     if b is None:
-        raise _err("base", "required: a run config path (relative to the sweep file) or an "
-                   "inline run config mapping", bloc)
+        raise error("base", "required: a run config path (relative to the sweep file) or an "
+                    "inline run config mapping", bloc)
     if isinstance(b, str):
         bpath = b if os.path.isabs(b) else os.path.normpath(os.path.join(base_dir, b))
         try:
             base_raw = _yaml.load_file(bpath, require_mapping=True)
         except _yaml.YAMLInputError as e:
             where = f"{e.location}" if e.location else bpath
-            raise _err("base", f"cannot load run config {b!r} ({where}: {e.problem})",
-                       bloc) from None
+            raise error("base", f"cannot load run config {b!r} ({where}: {e.problem})",
+                        bloc) from None
         prefix, source = "", bpath
     elif isinstance(b, Mapping):
         base_raw, prefix, source = b, "base", None
     else:
-        raise _err("base", f"expected a run config path or an inline mapping, got "
-                   f"{_describe(b)}", bloc)
+        raise error("base", f"expected a run config path or an inline mapping, got "
+                    f"{describe(b)}", bloc)
     ovs = _base_overrides(raw, sf, loc)
     try:
         merged = apply_overrides(base_raw, ovs, RunConfig)
@@ -390,67 +386,67 @@ def _load_base(raw, sf: SweepFile, base_dir: str, loc):
 def _axis_from(path: str, spec, key: str, loc) -> Axis:
     name = path.rsplit(".", 1)[1]
     if isinstance(spec, (list, tuple)) and not spec:
-        raise _err(key, f"axis {path} has 0 points", loc)
+        raise error(key, f"axis {path} has 0 points", loc)
     if not isinstance(spec, Mapping):
-        raise _err(key, "expected a one-key mapping {geomspace: [start, stop, num]}, "
-                   "{linspace: [start, stop, num]} or {list: [v1, v2, ...]}, got "
-                   f"{_describe(spec)}" + (" (write {list: [...]})"
+        raise error(key, "expected a one-key mapping {geomspace: [start, stop, num]}, "
+                    "{linspace: [start, stop, num]} or {list: [v1, v2, ...]}, got "
+                    f"{describe(spec)}" + (" (write {list: [...]})"
                                            if isinstance(spec, (list, tuple)) else ""), loc)
     if len(spec) != 1:
-        raise _err(key, f"expected exactly one of {', '.join(SPACINGS)}, got "
-                   f"{', '.join(map(str, spec)) or 'nothing'}", loc)
+        raise error(key, f"expected exactly one of {', '.join(SPACINGS)}, got "
+                    f"{', '.join(map(str, spec)) or 'nothing'}", loc)
     (spacing, args), = spec.items()
-    sloc = _key_loc(spec, spacing, loc)
+    sloc = key_location(spec, spacing, loc)
     if spacing not in SPACINGS:
-        s = _suggest(spacing, SPACINGS)
-        raise _err(f"{key}.{spacing}", f"unknown axis spacing {spacing!r} ("
-                   + (f"did you mean {s}?" if s else f"use one of {', '.join(SPACINGS)}") + ")",
-                   sloc)
+        s = suggest(spacing, SPACINGS)
+        raise error(f"{key}.{spacing}", f"unknown axis spacing {spacing!r} ("
+                    + (f"did you mean {s}?" if s else f"use one of {', '.join(SPACINGS)}") + ")",
+                    sloc)
     skey = f"{key}.{spacing}"
     meta = _SCALE_META if path == "gains.scale" else _gain_meta(name)
     if spacing == "list":
         if isinstance(args, (list, tuple)) and not args:
-            raise _err(skey, f"axis {path} has 0 points", sloc)
+            raise error(skey, f"axis {path} has 0 points", sloc)
         if not isinstance(args, (list, tuple)):
-            raise _err(skey, f"expected a list of numbers, got {_describe(args)}", sloc)
+            raise error(skey, f"expected a list of numbers, got {describe(args)}", sloc)
         if len(args) > MAX_AXIS_POINTS:
-            raise _err(skey, f"axis {path} has {len(args)} points; at most {MAX_AXIS_POINTS} "
-                       "per axis", sloc)
-        vals = [_v_float(v, meta, f"{skey}[{i}]", sloc) for i, v in enumerate(args)]
+            raise error(skey, f"axis {path} has {len(args)} points; at most {MAX_AXIS_POINTS} "
+                        "per axis", sloc)
+        vals = [check_float(v, meta, f"{skey}[{i}]", sloc) for i, v in enumerate(args)]
         values = np.asarray(vals, dtype=np.float64)
         sargs = tuple(vals)
     else:
         if not isinstance(args, (list, tuple)) or len(args) != 3:
-            raise _err(skey, f"expected [start, stop, num], got {_describe(args)}", sloc)
-        start = _to_float(args[0], f"{skey}[0]", sloc)
-        stop = _to_float(args[1], f"{skey}[1]", sloc)
-        num = _to_int(args[2], f"{skey}[2]", sloc, "an integer number of points")
+            raise error(skey, f"expected [start, stop, num], got {describe(args)}", sloc)
+        start = to_float(args[0], f"{skey}[0]", sloc)
+        stop = to_float(args[1], f"{skey}[1]", sloc)
+        num = to_int(args[2], f"{skey}[2]", sloc, "an integer number of points")
         if num <= 0:
-            raise _err(skey, f"axis {path} has 0 points (num = {num})", sloc)
+            raise error(skey, f"axis {path} has 0 points (num = {num})", sloc)
         if start > stop:
-            raise _err(skey, f"axis {path} has 0 points (start {start!r} > stop {stop!r}; "
-                       "ranges ascend)", sloc)
+            raise error(skey, f"axis {path} has 0 points (start {start!r} > stop {stop!r}; "
+                        "ranges ascend)", sloc)
         if spacing == "geomspace" and start <= 0:
-            raise _err(skey, f"axis {path} has 0 points (a geomspace needs start > 0, got "
-                       f"{start!r})", sloc)
+            raise error(skey, f"axis {path} has 0 points (a geomspace needs start > 0, got "
+                        f"{start!r})", sloc)
         if num > MAX_AXIS_POINTS:
-            raise _err(skey, f"axis {path} has {num} points; at most {MAX_AXIS_POINTS} per axis",
-                       sloc)
+            raise error(skey, f"axis {path} has {num} points; at most {MAX_AXIS_POINTS} per axis",
+                        sloc)
         if num > 1 and start == stop:
-            raise _err(skey, f"axis {path}: start = stop = {start!r} with num = {num} repeats "
-                       "one value", sloc)
+            raise error(skey, f"axis {path}: start = stop = {start!r} with num = {num} repeats "
+                        "one value", sloc)
         fn = np.geomspace if spacing == "geomspace" else np.linspace
         values = fn(start, stop, num, dtype=np.float64)
         values[0] = start
         if num > 1:
             values[-1] = stop  # exact ends (geomspace's log/exp round trip)
         for i, v in enumerate(values):
-            _v_float(float(v), meta, f"{skey}[value {i}]", sloc)
+            check_float(float(v), meta, f"{skey}[value {i}]", sloc)
         sargs = (start, stop, num)
     if np.unique(values).size != values.size:
         u, cnt = np.unique(values, return_counts=True)
-        raise _err(skey, f"axis {path}: value {float(u[cnt > 1][0])!r} appears more than once",
-                   sloc)
+        raise error(skey, f"axis {path}: value {float(u[cnt > 1][0])!r} appears more than once",
+                    sloc)
     values.setflags(write=False)
     return Axis(path=path, name=name, values=values, spacing=spacing, args=sargs)
 
@@ -463,15 +459,15 @@ def _gain_meta(name: str) -> dict:
 
 def _load_axes(raw, loc) -> tuple:
     a = raw.get("axes")
-    aloc = _key_loc(raw, "axes", loc)
+    aloc = key_location(raw, "axes", loc)
     if a is None:
         return ()
     if not isinstance(a, Mapping):
-        raise _err("axes", "expected a mapping of dotted path: {geomspace|linspace|list: ...}, "
-                   f"got {_describe(a)}", aloc)
+        raise error("axes", "expected a mapping of dotted path: {geomspace|linspace|list: ...}, "
+                    f"got {describe(a)}", aloc)
     axes = []
     for path, spec in a.items():
-        kloc = _key_loc(a, path, aloc)
+        kloc = key_location(a, path, aloc)
         if path not in SWEEPABLE:
             raise _unknown_axis(path, f"axes.{path}", kloc)
         axes.append(_axis_from(path, spec, f"axes.{path}", kloc))
@@ -483,9 +479,9 @@ def sweep_from_mapping(raw, base_dir: str = ".", overrides: Iterable[str] = (),
     """Validate a sweep mapping (e.g. from the strict loader; a file base is relative to
     ``base_dir``) with ``overrides`` applied. Raises :class:`ConfigError`."""
     if not isinstance(raw, Mapping):
-        raise ConfigError(f"a sweep file must be a mapping, got {_describe(raw)}")
+        raise ConfigError(f"a sweep file must be a mapping, got {describe(raw)}")
     if not isinstance(raw, _yaml.LineDict):
-        raw = _copy_tree(raw)
+        raw = copy_tree(raw)
     raw = _apply_sweep_overrides(raw, overrides)
     loc = raw.loc if isinstance(raw, _yaml.LineDict) else None
     sf = validate(SweepFile, raw)
@@ -494,9 +490,9 @@ def sweep_from_mapping(raw, base_dir: str = ".", overrides: Iterable[str] = (),
     if sf.combine == "zip" and axes:
         lens = {a.path: len(a) for a in axes}
         if len(set(lens.values())) > 1:
-            raise _err("combine", "zip needs axes of the same length, got "
-                       + ", ".join(f"{p} has {n}" for p, n in lens.items()),
-                       _key_loc(raw, "combine", loc) or _key_loc(raw, "axes", loc))
+            raise error("combine", "zip needs axes of the same length, got "
+                        + ", ".join(f"{p} has {n}" for p, n in lens.items()),
+                        key_location(raw, "combine", loc) or key_location(raw, "axes", loc))
     initial = dataclasses.replace(sf.initial, radii=tuple(float(r) for r in sf.initial.radii))
     engine = dataclasses.replace(sf.engine, substeps=base.simulation.substeps)
     return SweepConfig(name=sf.name, description=sf.description, base=base, axes=axes,
