@@ -87,7 +87,7 @@ def compute_bounds(cfg, variant: str = "printed", eta0: float = 0.02) -> dict:
     from .build import build_gains, build_robot_team, build_trajectory
     from .trajectory import velocity_bound
 
-    B._check_variant(variant)
+    B.check_variant(variant)
     t0 = time.perf_counter()
     dtype = jnp.float64
     p = int(cfg.robots.count)

@@ -3,7 +3,6 @@
 Reference values are THEORY §10 (two identical Pelicans, V_M = 2.3343 for a = (2, 2)).
 """
 import dataclasses
-import importlib.util
 import json
 import math
 
@@ -109,8 +108,6 @@ def test_numeric_constants_equal_closed_form(V_M):
 
 
 def test_serial_chain_constants_equal_pelican(V_M, pel_cf):
-    if importlib.util.find_spec("jaxsync.robots.serial_chain") is None:
-        pytest.skip("jaxsync.robots.serial_chain not available")
     from jaxsync.robots.serial_chain import pelican_chain
     num = B.model_constants(pelican_chain(), V_M, n_q=1024, n_dirs=64, n_starts=3)
     for k in ("M_m", "M_M", "C_M", "M_pM"):
@@ -319,7 +316,7 @@ def test_coupling_enters_for_different_robots(pel_cf, V_M):
     other = B.closed_form_pelican_constants(
         dataclasses.replace(Pelican.default(), m2=jnp.asarray(2 * 2.0458)), V_M)
     team = [pel_cf, other]
-    c = B._as_numpy_constants(team)
+    c = B.as_numpy_constants(team)
     for variant in ("printed", "sign_safe"):
         Kd = np.array([1.0, 1.5])
         Kc = np.array([[0.0, 0.7], [0.3, 0.0]])

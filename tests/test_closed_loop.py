@@ -9,10 +9,10 @@ from scipy.stats import linregress
 
 import helpers as H
 from jaxsync.closed_loop import estimated_state_field, full_state_field, make_context
+from jaxsync.codes import Status
 from jaxsync.control import team_terms
 from jaxsync.coupling import coupling_difference
-from jaxsync.integrate import RK4_A, RK4_B, RK4_C
-from jaxsync.codes import Status
+from jaxsync.integrate import rk4_step
 from jaxsync.observer import observer_literal
 from jaxsync.simulate import simulate_jit
 from jaxsync.types import State
@@ -33,11 +33,28 @@ def random_state(p=2, n=2, scale=1.0):
     return State(q=a(), q_dot=a(), q_hat=a(), v_hat=a())
 
 
-def test_rk4_tableau():
-    # B4: sum(b) = 1 and A 1 = c, to 1e-15.
-    assert abs(sum(RK4_B) - 1.0) < 1e-15
-    for row, c in zip(RK4_A, RK4_C):
-        assert abs(sum(row) - c) < 1e-15
+#: RK4's global error is C h^4 + O(h^5): halving h from 1/20 to 1/40 divides it by 16 up to the
+#: O(h) relative size of the next term (measured 15.7-16.0 on the ODEs below); a third-order
+#: method would give ~8, a fifth-order ~32.
+RK4_ERROR_RATIO, RK4_ERROR_RATIO_ATOL = 16.0, 1.0
+
+
+@pytest.mark.parametrize("field, y0, exact", [
+    (lambda t, y, c: (y, None), 1.0, np.exp(1.0)),                          # y' = y
+    (lambda t, y, c: (-2.0 * t * y, None), 1.0, np.exp(-1.0)),              # y = exp(-t^2)
+    (lambda t, y, c: ((y[1], -y[0]), None), (1.0, 0.0), np.cos(1.0)),       # x'' = -x, a pytree
+], ids=["growth", "time_dependent", "oscillator"])
+def test_rk4_step_is_fourth_order(field, y0, exact):
+    """rk4_step integrates ODEs with known solutions to t = 1; the global error falls by
+    2^4 when the step halves."""
+    errs = []
+    for n in (20, 40):
+        h = 1.0 / n
+        y = jax.tree_util.tree_map(jnp.asarray, y0)
+        for k in range(n):
+            y, _ = rk4_step(field, jnp.asarray(k * h), y, jnp.asarray(h), None)
+        errs.append(abs(float(jax.tree_util.tree_leaves(y)[0]) - exact))
+    assert abs(errs[0] / errs[1] - RK4_ERROR_RATIO) < RK4_ERROR_RATIO_ATOL, errs
 
 
 @pytest.mark.parametrize("p", [2, 3])

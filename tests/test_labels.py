@@ -1,11 +1,14 @@
-"""Rule v2's confirmation steps (jaxsync.labels.confirmation_substeps), by hand from its rule:
-h1 <= min(h/2, 0.5/rho) rounded down to h/2^j, and h2 = h1/2."""
-import math
+"""Rule v2 (jaxsync.labels, docs/status.md), by hand from its definition: the confirmation
+steps h1 <= min(h/2, 0.5/rho) rounded down to h/2^j and h2 = h1/2, and the label it gives
+from the main run's verdict and the two confirmations."""
+import itertools
 
+import numpy as np
 import pytest
 
+from jaxsync.codes import Status
 from jaxsync.integrate import ACCURACY_LIMIT
-from jaxsync.labels import confirmation_substeps
+from jaxsync.labels import METRIC_RTOL, confirmation_substeps, rule_v2
 
 
 @pytest.mark.parametrize("dt, substeps, rho, want", [
@@ -35,4 +38,54 @@ def test_confirmation_step_inside_accuracy_regime_and_minimal(rho, substeps):
     if ratio > 2:
         coarser = dt / (s1 // 2)
         assert coarser * rho > ACCURACY_LIMIT or coarser > h / 2
-    assert math.isfinite(s1)
+
+
+# --- the label ------------------------------------------------------------------------------
+
+D, C, B, U = Status.DIVERGED, Status.CONVERGED, Status.BOUNDED, Status.UNDECIDED
+IU, UR = Status.INTEGRATOR_UNSTABLE, Status.UNDER_RESOLVED
+#: peak ||s_c|| of the main run vs the h1 run (1.0): a change well inside METRIC_RTOL (1 %) and
+#: one well outside it (away from the boundary, where rounding decides).
+SAME, CHANGED = 1.0 + 0.5 * METRIC_RTOL, 1.0 + 2.0 * METRIC_RTOL
+
+#: The rule, written out: (main verdict, metric of the main run, confirmation at h1 blew up,
+#: confirmation at h1/2 blew up) -> label. Both blow up: the controller diverges. Neither: an
+#: original blow-up was the integrator's; a bounded original keeps its verdict unless its
+#: metric moved by more than METRIC_RTOL (under-resolved). Mixed: undecided.
+TRUTH_TABLE = {
+    (D, SAME, True, True): D, (D, SAME, True, False): U, (D, SAME, False, True): U,
+    (D, SAME, False, False): IU,
+    (D, CHANGED, True, True): D, (D, CHANGED, True, False): U, (D, CHANGED, False, True): U,
+    (D, CHANGED, False, False): IU,
+    (C, SAME, True, True): D, (C, SAME, True, False): U, (C, SAME, False, True): U,
+    (C, SAME, False, False): C,
+    (C, CHANGED, True, True): D, (C, CHANGED, True, False): U, (C, CHANGED, False, True): U,
+    (C, CHANGED, False, False): UR,
+    (B, SAME, True, True): D, (B, SAME, True, False): U, (B, SAME, False, True): U,
+    (B, SAME, False, False): B,
+    (B, CHANGED, True, True): D, (B, CHANGED, True, False): U, (B, CHANGED, False, True): U,
+    (B, CHANGED, False, False): UR,
+    (U, SAME, True, True): D, (U, SAME, True, False): U, (U, SAME, False, True): U,
+    (U, SAME, False, False): U,
+    (U, CHANGED, True, True): D, (U, CHANGED, True, False): U, (U, CHANGED, False, True): U,
+    (U, CHANGED, False, False): UR,
+}
+#: what a confirmation run that did not blow up may report
+NOT_BLOWN = (C, B, U)
+
+
+def test_rule_v2_truth_table():
+    """Every combination of main verdict, metric change and the two confirmations, with every
+    status a non-blown-up confirmation may have, in one elementwise call."""
+    assert len(TRUTH_TABLE) == 4 * 2 * 2 * 2
+    rows = []
+    for (s0, m0, blow1, blow2), want in TRUTH_TABLE.items():
+        for s1, s2 in itertools.product([D] if blow1 else NOT_BLOWN, [D] if blow2 else NOT_BLOWN):
+            rows.append((s0, m0, s1, s2, want))
+    s0, m0, s1, s2, want = (np.array(c) for c in zip(*rows))
+    got = rule_v2(s0.astype(np.uint8), m0, s1.astype(np.uint8), np.ones(len(rows)),
+                  s2.astype(np.uint8))
+    assert got.dtype == np.uint8
+    bad = [(Status(a).name, b, Status(c).name, Status(d).name, Status(w).name, Status(g).name)
+           for a, b, c, d, w, g in zip(s0, m0, s1, s2, want, got) if w != g]
+    assert not bad, bad
