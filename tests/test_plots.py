@@ -184,6 +184,34 @@ def test_hatched_and_masked_cells(res2):
             in caption)
 
 
+def test_heatmap_data_without_matplotlib(tmp_path, res2, ds2):
+    """heatmap_data runs where matplotlib cannot even be imported, and gives the numbers and
+    texts that heatmap draws: the converged fraction of a plain loop, the hatched cells, the
+    legend texts and the caption."""
+    ds2.to_netcdf(tmp_path / "r.nc", engine="scipy")
+    code = (
+        "import json, sys\n"
+        "sys.modules['matplotlib'] = None\n"          # any matplotlib import now fails
+        "import xarray as xr\n"
+        "from jaxsync.plots.heatmap_data import heatmap_data\n"
+        f"ds = xr.open_dataset({str(tmp_path / 'r.nc')!r}).load()\n"
+        "hd = heatmap_data(ds, 'mu1', 'mu2')\n"
+        "d = hd.panels[0]\n"
+        "print(json.dumps(dict(fraction=d['fraction'].tolist(), hatched=d['hatched'].tolist(),\n"
+        "                      notes=hd.notes, title=hd.title)))\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    got = json.loads(run.stdout, parse_constant=float)
+    frac = np.array(got["fraction"], dtype=float)            # (mu2, mu1): [iy, ix]
+    np.testing.assert_array_equal(np.isnan(frac.T), np.isnan(expected_fraction(
+        ds2["status"].values)))
+    np.testing.assert_allclose(frac.T, expected_fraction(ds2["status"].values), rtol=0, atol=0)
+    hatched = {(int(i), int(j)) for j, i in zip(*np.nonzero(np.array(got["hatched"])))}
+    assert hatched == HATCHED
+    assert got["notes"] == res2.notes
+    assert got["title"] == res2.figure._suptitle.get_text().split("\n")[0]
+
+
 def test_log_cell_edges(res2):
     xe = res2.data[0]["x_edges"]
     # edges are geometric midpoints: log-centred
