@@ -10,26 +10,20 @@ import jax
 import jax.flatten_util
 
 from ._linalg import spectral_radius
-from .closed_loop import FIELDS, make_context
+from .backend import COMPONENT
+from .closed_loop import flat_field, make_context
 from .types import State
-from .unrolled import flat_field, make_ucontext
 
 __all__ = ["closed_loop_rate"]
 
 
 def closed_loop_rate(problem, gains, y: State, t, controller="observer"):
     """Spectral radius rho [1/s] of the Jacobian of the closed-loop vector field at (t, y)
-    (Gelfand upper estimate, a few percent high; see _linalg.spectral_radius):
-    the fastest local time scale, used to choose RK4 substeps (h rho <= 0.5) and to decide
-    which runs need finer-step confirmation (rule v2)."""
-    ctx = make_context(problem, gains)
-    flat, unravel = jax.flatten_util.ravel_pytree(y)
-    if controller == "observer":
-        uc = make_ucontext(problem, gains, ctx.M_c_inv)
-        p, n = y.q.shape
-        J = jax.jacfwd(lambda v: flat_field(t, v, uc, p, n))(flat)
-    else:
-        field = FIELDS[controller]
-        J = jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(field(t, unravel(v), ctx)[0])[0])(flat)
-    return spectral_radius(J)
-
+    (Gelfand upper estimate, a few percent high; see _linalg.spectral_radius): the fastest
+    local time scale, used to choose RK4 substeps (h rho <= 0.5) and to decide which runs need
+    finer-step confirmation (docs/status.md). The Jacobian is that of the component kernel
+    (the field the simulation integrates)."""
+    uc = make_context(problem, gains, COMPONENT)
+    flat, _ = jax.flatten_util.ravel_pytree(y)
+    p, n = y.q.shape
+    return spectral_radius(jax.jacfwd(lambda v: flat_field(controller, t, v, uc, p, n))(flat))
