@@ -43,22 +43,26 @@ class Status(enum.IntEnum):
     NOT_RUN = 255
 
 
-#: One line per status code, for reports and docs.
+#: One line per status code (the table of docs/status.md).
 STATUS_MEANINGS = {
-    Status.CONVERGED: "finite, no excess growth, and ||s_c|| within tol_abs + tol_rel ||s_c(0)|| "
-                      "over the final window",
+    Status.CONVERGED: "finite, no excess growth, and ||s_c|| stayed within the tolerance over the "
+                      "whole final window",
     Status.BOUNDED: "finite and not converged, and the tail is not decaying",
-    Status.DIVERGED: "a blow-up (non-finite, |state| above the cap, or excess growth) confirmed "
-                     "at finer steps",
-    Status.INTEGRATOR_UNSTABLE: "a blow-up that disappears at both finer confirmation steps",
-    Status.UNDER_RESOLVED: "bounded but outside RK4's accuracy regime, and the metrics change at "
-                           "finer steps",
-    Status.UNDECIDED: "finite and not converged but still decaying (a longer horizon would "
-                      "decide), or the finer-step confirmations disagree",
-    Status.SINGULAR_INERTIA: "a plant inertia matrix M(q) was numerically singular",
-    Status.SINGULAR_COUPLING: "the inverse of the coupling matrix M_c was not finite",
-    Status.NONFINITE_INPUT: "a gain, model parameter or initial value was not finite",
-    Status.NOT_RUN: "not computed (a missing chunk)",
+    Status.DIVERGED: "a blow-up (non-finite, a state component above the cap, or excess growth "
+                     "of ||s_c||), confirmed at finer steps: the controller, not the integrator",
+    Status.INTEGRATOR_UNSTABLE: "blew up at the original step but at neither finer confirmation "
+                                "step: the integrator, not the controller",
+    Status.UNDER_RESOLVED: "did not blow up, but the step was outside RK4's accuracy regime and "
+                           "the peak ||s_c|| changes by more than 1 % at the finer step (or the "
+                           "confirmation would need more than 1024 substeps per dt)",
+    Status.UNDECIDED: "finite, not converged, but still decaying at T (a longer horizon would "
+                      "decide); or the two finer confirmation runs disagree; or a blow-up whose "
+                      "confirmation would need more than 1024 substeps per dt",
+    Status.SINGULAR_INERTIA: "a plant inertia matrix was numerically singular or not positive "
+                             "definite at some step",
+    Status.SINGULAR_COUPLING: "the inverse of M_c (Lemma 2) is not finite",
+    Status.NONFINITE_INPUT: "a gain, a problem parameter or the initial state is NaN/inf",
+    Status.NOT_RUN: "no result (a cell of an incomplete sweep)",
 }
 
 #: The groups a heatmap or a summary counts together.
