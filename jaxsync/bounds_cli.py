@@ -153,7 +153,7 @@ def compute_bounds(cfg, variant: str = "printed", eta0: float = 0.02) -> dict:
               mu1=float(gains.mu1), mu2=float(gains.mu2))
     K = np.asarray(gains.K, dtype=np.float64)
 
-    # -- the Section V report (bounds.py) --
+    # -- the Section V report (jaxsync.bounds) --
     if constants is not None:
         try:
             with np.errstate(all="ignore"):
@@ -204,7 +204,7 @@ def _summary(rep: dict, gd: dict, eta0: float) -> dict:
 # ---- text ---------------------------------------------------------------------------------------
 
 def format_bounds_report(rep: dict) -> str:
-    """Text rendering: header, per-robot constants, the bounds.py table, the summary."""
+    """Text rendering: header, per-robot constants, the jaxsync.bounds table, the summary."""
     from .bounds import format_bounds_table
 
     src = rep["source"]

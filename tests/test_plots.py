@@ -1,4 +1,4 @@
-"""plots.py: heatmaps of results.nc (layout: jaxsync/sweep/__init__.py) with the Theorem 3
+"""jaxsync.plots: heatmaps of results.nc (layout: jaxsync/sweep/__init__.py) with the Theorem 3
 boundary, the radius-scaling plot and plot_run_dir. Synthetic datasets only; no simulation, and no
 jax in plots."""
 import json
