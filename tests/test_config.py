@@ -555,3 +555,38 @@ def test_a18_fuzz_one_mutation(fuzz_dir, path, value, via):
         assert isinstance(cfg, RunConfig)
         assert validate(RunConfig, to_dict(cfg)) == cfg
     assert time.perf_counter() - t0 < 5.0
+
+
+# ---------------------------------------------------------- values a run would silently ignore
+_PELICAN_PAIR = os.path.join(os.path.dirname(__file__), "..", "configs", "pelican_pair.yaml")
+
+
+@pytest.mark.parametrize("start", ["measured", "exact"])
+@pytest.mark.parametrize("key", ["q_tilde0", "z0"])
+def test_explicit_observer_values_with_another_start_are_an_error(tmp_path, start, key):
+    """q_tilde0 / z0 are read only when initial.observer is explicit; given with another start
+    they used to be dropped without a word (v_hat(0) = 0 although the file said z0 = ...)."""
+    p = tmp_path / "c.yaml"
+    p.write_text(f"name: x\ninitial:\n  observer: {start}\n  {key}: 0.5\n")
+    with pytest.raises(ConfigError, match=rf":4: initial\.{key}: is ignored with "
+                                          rf"initial\.observer = '{start}'"):
+        load_run_config(p)
+    # the same through an override of the shipped config, which sets observer: explicit
+    with pytest.raises(ConfigError, match=rf"initial\.(q_tilde0|z0): is ignored"):
+        load_run_config(_PELICAN_PAIR, [f"initial.observer={start}"])
+
+
+def test_resolved_config_of_a_measured_start_reads_back():
+    """dump_yaml leaves out what the run does not read, so the written file loads again."""
+    text = open(_PELICAN_PAIR).read().replace("  observer: explicit\n  q_tilde0: 0.0\n  z0: [[2.0, -2.0], [-1.0, 1.5]]\n",
+                                  "  observer: measured\n")
+    assert "observer: measured" in text
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        src = os.path.join(d, "m.yaml")
+        open(src, "w").write(text)
+        cfg = load_run_config(src)
+        out = os.path.join(d, "resolved.yaml")
+        open(out, "w").write(dump_yaml(cfg))
+        assert "q_tilde0" not in open(out).read() and "z0" not in open(out).read()
+        assert load_run_config(out) == cfg
