@@ -95,24 +95,11 @@ def _robots(family, p, params, dtype, key):
     return out
 
 
-def _friction(spec, p, n, dtype, key):
-    z = np.zeros((p, n))
-    vals = {k: z for k in FRICTION_KEYS}
-    for k, v in (spec or {}).items():
-        if k not in FRICTION_KEYS:
-            import difflib
-            hint = difflib.get_close_matches(k, FRICTION_KEYS, n=1)
-            raise ConfigError(f"unknown key {key}.{k}" + (f" (did you mean {hint[0]}?)" if hint else ""))
-        arr = np.asarray(v, dtype=float)
-        try:
-            vals[k] = np.broadcast_to(arr, (p, n)).copy()
-        except ValueError:
-            raise ConfigError(f"{key}.{k}: expected a number, a list of {n} or {p} lists of {n}, "
-                              f"got shape {arr.shape}") from None
-    if np.any(vals["B_v"] < 0):
-        raise ConfigError(f"{key}.B_v: viscous friction must be >= 0")
-    if np.any(vals["w1"] < 0) or np.any(vals["w2"] < 0):
-        raise ConfigError(f"{key}.w1/w2: tanh slopes must be >= 0")
+def _friction(spec, p, n, dtype):
+    """Friction (3) from validated values (the schema checked keys, signs and shapes: each is
+    a scalar, n values or p x n) or a family's default; missing coefficients are 0."""
+    vals = {k: np.broadcast_to(np.asarray((spec or {}).get(k, 0.0), dtype=float), (p, n))
+            for k in FRICTION_KEYS}
     return Friction(**{k: jnp.asarray(v, dtype=dtype) for k, v in vals.items()})
 
 
@@ -122,7 +109,7 @@ def build_robot_team(cfg: RunConfig, dtype=jnp.float64):
     plant_robots = _robots(rc.family, p, rc.params, dtype, "robots.params")
     n = int(plant_robots[0].n)
     fr_spec = rc.friction if rc.friction is not None else _default_friction(rc.family)
-    plant_fr = _friction(fr_spec, p, n, dtype, "robots.friction")
+    plant_fr = _friction(fr_spec, p, n, dtype)
     plant = Team(robot=_stack(plant_robots), friction=plant_fr,
                  frictionless=_is_frictionless(plant_fr))
     mc = cfg.model

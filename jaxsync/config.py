@@ -43,7 +43,11 @@ class RobotsConfig:
                                        "plant friction (3): B_v, B_f1, w1, B_f2, w2; each a scalar, a list "
                                        "of n, or p lists of n",
                                        keys=("B_v", "B_f1", "w1", "B_f2", "w2"), value_shape=("p", "n"),
-                                       value_accepts=((), ("n",), ("p", "n")))
+                                       value_accepts=((), ("n",), ("p", "n")),
+                                       # viscous friction and the tanh slopes are >= 0; the
+                                       # tanh amplitudes may have either sign (docs/conventions.md)
+                                       value_checks={"B_v": "nonneg", "w1": "nonneg",
+                                                     "w2": "nonneg"})
 
 
 @dataclass(frozen=True)

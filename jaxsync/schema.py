@@ -402,7 +402,8 @@ def _v_mapping(v, meta, key, loc, scope):
         if x is None:
             raise error(full, "expected a number or a list of numbers, got null", xloc)
         if "value_shape" in meta:
-            out[name] = _v_array(x, {"check": meta.get("value_check")}, full, xloc, scope,
+            check = meta.get("value_checks", {}).get(name, meta.get("value_check"))
+            out[name] = _v_array(x, {"check": check}, full, xloc, scope,
                                  spec=meta["value_shape"], accepts=meta.get("value_accepts"))
         else:
             out[name] = _parse_numeric(x, full, xloc)[1]

@@ -590,3 +590,18 @@ def test_resolved_config_of_a_measured_start_reads_back():
         open(out, "w").write(dump_yaml(cfg))
         assert "q_tilde0" not in open(out).read() and "z0" not in open(out).read()
         assert load_run_config(out) == cfg
+
+
+@pytest.mark.parametrize("key, ok", [("B_v", False), ("w1", False), ("w2", False),
+                                     ("B_f1", True), ("B_f2", True)])
+def test_friction_signs_are_checked_by_the_schema(tmp_path, key, ok):
+    """Viscous friction and the tanh slopes must be >= 0 (the amplitudes may be negative);
+    the schema says so with the key's line, before anything is built."""
+    p = tmp_path / "c.yaml"
+    p.write_text(f"name: x\nrobots:\n  friction:\n    {key}: -0.5\n")
+    if ok:
+        cfg = load_run_config(p)
+        assert cfg.robots.friction == {key: [[-0.5, -0.5], [-0.5, -0.5]]}   # broadcast to (p, n)
+    else:
+        with pytest.raises(ConfigError, match=rf":4: robots\.friction\.{key}: "):
+            load_run_config(p)
