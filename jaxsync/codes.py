@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import enum
 
-import numpy as np
 
 __all__ = [
     "Status", "STATUS_MEANINGS", "STATUS_GROUPS",
@@ -22,7 +21,7 @@ __all__ = [
     "EXIT_INTERRUPTED", "EXIT_MEANINGS",
     "THM3_VARIANTS", "THM3_VARIANT_MEANINGS", "TOPOLOGIES", "CONTROLLERS", "TRAJECTORY_KINDS",
     "OBSERVER_STARTS", "FAMILY_DOF", "ROBOT_FAMILY_NAMES", "SWEEPABLE", "RESULT_FIELDS",
-    "HEATMAP_COLORS",
+    "HEATMAP_COLORS", "MAX_CONFIRM_SUBSTEPS",
 ]
 
 
@@ -43,22 +42,26 @@ class Status(enum.IntEnum):
     NOT_RUN = 255
 
 
-#: One line per status code, for reports and docs.
+#: One line per status code (the table of docs/status.md).
 STATUS_MEANINGS = {
-    Status.CONVERGED: "finite, no excess growth, and ||s_c|| within tol_abs + tol_rel ||s_c(0)|| "
-                      "over the final window",
+    Status.CONVERGED: "finite, no excess growth, and ||s_c|| stayed within the tolerance over the "
+                      "whole final window",
     Status.BOUNDED: "finite and not converged, and the tail is not decaying",
-    Status.DIVERGED: "a blow-up (non-finite, |state| above the cap, or excess growth) confirmed "
-                     "at finer steps",
-    Status.INTEGRATOR_UNSTABLE: "a blow-up that disappears at both finer confirmation steps",
-    Status.UNDER_RESOLVED: "bounded but outside RK4's accuracy regime, and the metrics change at "
-                           "finer steps",
-    Status.UNDECIDED: "finite and not converged but still decaying (a longer horizon would "
-                      "decide), or the finer-step confirmations disagree",
-    Status.SINGULAR_INERTIA: "a plant inertia matrix M(q) was numerically singular",
-    Status.SINGULAR_COUPLING: "the inverse of the coupling matrix M_c was not finite",
-    Status.NONFINITE_INPUT: "a gain, model parameter or initial value was not finite",
-    Status.NOT_RUN: "not computed (a missing chunk)",
+    Status.DIVERGED: "a blow-up (non-finite, a state component above the cap, or excess growth "
+                     "of ||s_c||), confirmed at finer steps: the controller, not the integrator",
+    Status.INTEGRATOR_UNSTABLE: "blew up at the original step but at neither finer confirmation "
+                                "step: the integrator, not the controller",
+    Status.UNDER_RESOLVED: "did not blow up, but the step was outside RK4's accuracy regime and "
+                           "the peak ||s_c|| changes by more than 1 % at the finer step (or the "
+                           "confirmation would need more than 1024 substeps per dt)",
+    Status.UNDECIDED: "finite, not converged, but still decaying at T (a longer horizon would "
+                      "decide); or the two finer confirmation runs disagree; or a blow-up whose "
+                      "confirmation would need more than 1024 substeps per dt",
+    Status.SINGULAR_INERTIA: "a plant inertia matrix was numerically singular or not positive "
+                             "definite at some step",
+    Status.SINGULAR_COUPLING: "the inverse of M_c (Lemma 2) is not finite",
+    Status.NONFINITE_INPUT: "a gain, a problem parameter or the initial state is NaN/inf",
+    Status.NOT_RUN: "no result (a cell of an incomplete sweep)",
 }
 
 #: The groups a heatmap or a summary counts together.
@@ -124,14 +127,18 @@ ROBOT_FAMILY_NAMES = tuple(FAMILY_DOF)
 #: Gain paths a sweep may vary; gains.scale multiplies K_d, mu1 and mu2 jointly.
 SWEEPABLE = ("gains.K_p", "gains.K_d", "gains.mu1", "gains.mu2", "gains.coupling", "gains.scale")
 
+#: finer-step confirmations above this many substeps per dt are not run (sweeps and jaxsync
+#: run); such runs keep UNDER_RESOLVED (bounded) or UNDECIDED (blown up) instead of an
+#: unconfirmed verdict (docs/status.md).
+MAX_CONFIRM_SUBSTEPS = 1024
 #: Per-run arrays written to every chunk and to results.nc, with their dtypes (layout:
 #: docs/sweeps.md).
 RESULT_FIELDS = {
-    "status": np.uint8, "peak_s_c": np.float64, "final_s_c": np.float64, "s_c0": np.float64,
-    "window_max": np.float64, "decay_rate": np.float64, "ise": np.float64,
-    "peak_tau": np.float64, "final_e": np.float64, "peak_e_pair": np.float64,
-    "t_fail": np.float64, "fail_var": np.int8, "last_above": np.float64, "h_rho": np.float64,
-    "raw_status": np.uint8, "confirmed": np.uint8, "substeps": np.int32,
+    "status": "uint8", "peak_s_c": "float64", "final_s_c": "float64", "s_c0": "float64",
+    "window_max": "float64", "decay_rate": "float64", "ise": "float64",
+    "peak_tau": "float64", "final_e": "float64", "peak_e_pair": "float64",
+    "t_fail": "float64", "fail_var": "int8", "last_above": "float64", "h_rho": "float64",
+    "raw_status": "uint8", "confirmed": "uint8", "substeps": "int32",
 }
 
 #: The colourings ``jaxsync plot --color`` offers (jaxsync.plots.heatmap), the default first.

@@ -17,7 +17,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
 
 __all__ = ["CACHE_ENV", "DEVICES_ENV", "default_cache_dir", "default_cpu_devices", "setup_jax",
            "fsync_dir", "atomic_write", "json_float", "json_safe"]
@@ -124,7 +123,10 @@ def json_float(x, *, inf_as_text: bool = False):
 
 def json_safe(obj, *, inf_as_text: bool = False):
     """Recursively: mappings (keys as str), lists/tuples, numpy arrays and scalars -> plain
-    Python; floats through :func:`json_float`; bools and ints kept; anything else -> str."""
+    Python; floats through :func:`json_float`; bools and ints kept; anything else -> str.
+    (numpy is imported here, not at module load: the CLI's signal set-up imports this module
+    before anything heavy.)"""
+    import numpy as np
     if isinstance(obj, dict):
         return {str(k): json_safe(v, inf_as_text=inf_as_text) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

@@ -1,6 +1,7 @@
 """Closed-loop correctness (issue 2): Lemma 2, the full-state loop (10)/(11), decoupling at
 K = 0, observer invariance, master-slave, RK4 order and agreement with scipy DOP853."""
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -10,10 +11,10 @@ from scipy.stats import linregress
 import helpers as H
 from jaxsync.backend import ARRAY
 from jaxsync.closed_loop import ContextView, estimated_state_field, full_state_field, make_context
+from jaxsync.codes import Status
 from jaxsync.control import team_terms
 from jaxsync.coupling import coupling_difference
-from jaxsync.integrate import RK4_A, RK4_B, RK4_C
-from jaxsync.codes import Status
+from jaxsync.integrate import rk4_step
 from jaxsync.observer import observer_literal
 from jaxsync.simulate import simulate_jit
 from jaxsync.types import State
@@ -34,11 +35,28 @@ def random_state(p=2, n=2, scale=1.0):
     return State(q=a(), q_dot=a(), q_hat=a(), v_hat=a())
 
 
-def test_rk4_tableau():
-    # B4: sum(b) = 1 and A 1 = c, to 1e-15.
-    assert abs(sum(RK4_B) - 1.0) < 1e-15
-    for row, c in zip(RK4_A, RK4_C):
-        assert abs(sum(row) - c) < 1e-15
+#: RK4's global error is C h^4 + O(h^5): halving h from 1/20 to 1/40 divides it by 16 up to the
+#: O(h) relative size of the next term (measured 15.7-16.0 on the ODEs below); a third-order
+#: method would give ~8, a fifth-order ~32.
+RK4_ERROR_RATIO, RK4_ERROR_RATIO_ATOL = 16.0, 1.0
+
+
+@pytest.mark.parametrize("field, y0, exact", [
+    (lambda t, y, c: (y, None), 1.0, np.exp(1.0)),                          # y' = y
+    (lambda t, y, c: (-2.0 * t * y, None), 1.0, np.exp(-1.0)),              # y = exp(-t^2)
+    (lambda t, y, c: ((y[1], -y[0]), None), (1.0, 0.0), np.cos(1.0)),       # x'' = -x, a pytree
+], ids=["growth", "time_dependent", "oscillator"])
+def test_rk4_step_is_fourth_order(field, y0, exact):
+    """rk4_step integrates ODEs with known solutions to t = 1; the global error falls by
+    2^4 when the step halves."""
+    errs = []
+    for n in (20, 40):
+        h = 1.0 / n
+        y = jax.tree_util.tree_map(jnp.asarray, y0)
+        for k in range(n):
+            y, _ = rk4_step(field, jnp.asarray(k * h), y, jnp.asarray(h), None)
+        errs.append(abs(float(jax.tree_util.tree_leaves(y)[0]) - exact))
+    assert abs(errs[0] / errs[1] - RK4_ERROR_RATIO) < RK4_ERROR_RATIO_ATOL, errs
 
 
 @pytest.mark.parametrize("p", [2, 3])
@@ -94,7 +112,7 @@ def test_full_state_s_dynamics_and_lyapunov():
     dV = np.diff(Vs)
     assert np.all(dV <= V_INTEGRATION_TOL), dV.max()
     assert Vs[-1] < 0.5 * Vs[0]
-    assert int(m["status"]) in (Status.CONVERGED, Status.BOUNDED, Status.UNDECIDED)
+    assert int(m.status) in (Status.CONVERGED, Status.BOUNDED, Status.UNDECIDED)
 
 
 def test_zero_coupling_is_p_independent_trackers():
@@ -121,8 +139,8 @@ def test_observer_errors_stay_zero_with_exact_model_and_estimated_equals_full_st
     kw = dict(n_steps=2000, substeps=1, record_every=50)
     m, a = simulate_jit(prob, g, y0, 1e-3, H.THR, controller="observer", **kw)
     _, b = simulate_jit(prob, g, y0, 1e-3, H.THR, controller="full_state", **kw)
-    assert float(np.max(m["peak_q_tilde"])) < ROUNDOFF
-    assert float(np.max(m["peak_z"])) < ROUNDOFF * 100   # z ~ 1e-14 rad/s: round-off of x
+    assert float(np.max(m.peak_q_tilde)) < ROUNDOFF
+    assert float(np.max(m.peak_z)) < ROUNDOFF * 100   # z ~ 1e-14 rad/s: round-off of x
     np.testing.assert_allclose(a["q"], b["q"], atol=1e-9)
 
 
@@ -130,18 +148,18 @@ def test_observer_converges_from_velocity_estimate_error():
     """THEORY §10: z(0) = ((2,-2),(-1,1.5)) rad/s, low gains mu1 = 20, mu2 = 300 -> converges."""
     prob, g = H.problem(), H.gains(mu1=20.0, mu2=300.0)
     m, _ = simulate_jit(prob, g, H.state(z0=Z0), 1e-3, H.THR, n_steps=10000, substeps=1)
-    assert int(m["status"]) == Status.CONVERGED
-    assert float(np.max(m["final_z"])) < 1e-3
+    assert int(m.status) == Status.CONVERGED
+    assert float(np.max(m.final_z)) < 1e-3
     # THEORY §10: the decay is the s-mode rate of (10), about 1.39 1/s; 10 % covers the
     # envelope-fit bias of the 64-bin estimate.
-    assert abs(float(m["decay_rate"]) - 1.39) < 0.14
+    assert abs(float(m.decay_rate) - 1.39) < 0.14
 
 
 def test_master_slave_converges():
     prob, g = H.problem(), H.gains(topology="master_slave", k=5.0)
     m, _ = simulate_jit(prob, g, H.state(z0=Z0), 1e-3, H.THR, n_steps=10000, substeps=1)
-    assert int(m["status"]) == Status.CONVERGED
-    assert float(m["final_e_pair"][0]) < 1e-4
+    assert int(m.status) == Status.CONVERGED
+    assert float(m.final_e_pair[0]) < 1e-4
 
 
 # ---------------------------------------------------------------- RK4 against scipy DOP853
