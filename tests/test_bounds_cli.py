@@ -206,8 +206,8 @@ def test_sufficiency_smoke_margin_positive_converges():
     assert best["satisfied"] and best["margin"] > 0
     b = build(cfg)
     m, _tr, _conf = run_built(b)
-    assert int(m["status"]) == Status.CONVERGED
-    assert all(math.isfinite(float(e)) and float(e) < 1e-3 for e in m["final_e"])
+    assert int(m.status) == Status.CONVERGED
+    assert all(math.isfinite(float(e)) and float(e) < 1e-3 for e in m.final_e)
 
 
 def test_unwritable_json_refused_before_computing(tmp_path, capsys, monkeypatch):
