@@ -357,9 +357,3 @@ def test_module_entry_bad_option_one_line(tmp_path):
     assert_one_line_error(r.returncode, r.stderr)
     assert "--devices" in r.stderr
 
-
-def corpus_size() -> int:
-    """The number of cases in this file (reported in the docs)."""
-    return (len(OPTION_CASES) + len(OTHER_ARGV_CASES) + len(RUN_KEY_CASES)
-            + 2 * len(SWEEP_KEY_CASES) + len(FILE_CASES) + 2 + len(RESULTS_CASES) + 1
-            + len(LONG_CASES) + 2 + 2 + 1 + 1)
