@@ -57,17 +57,17 @@ def main():
     q0 = q_d0 + e0
     y0 = State(q=jnp.asarray(q0), q_dot=z, q_hat=jnp.asarray(q0), v_hat=-jnp.asarray(z0))
     thr = Thresholds(1e-3, 1e-3, 1.0, 1e10)
-    kw = dict(controller="observer", n_steps=n_steps, substeps=1, record_every=0)
+    kw = dict(controller="observer", n_steps=n_steps, record_every=0)
 
     rows = []
     # jaxsync: compile apart (ahead-of-time lower+compile), then the compiled call.
     t0 = time.perf_counter()
-    compiled = simulate_jit.lower(prob, g, y0, dt, thr, **kw).compile()
+    compiled = simulate_jit.lower(prob, g, y0, dt, thr, substeps=1, **kw).compile()
     t_compile = time.perf_counter() - t0
     times = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        m, _ = compiled(prob, g, y0, dt, thr)
+        m, _ = compiled(prob, g, y0, dt, thr, substeps=1)
         jax.block_until_ready(m)
         times.append(time.perf_counter() - t0)
     t_jax = float(np.median(times))

@@ -255,17 +255,15 @@ def _build_problem(precision):
 def worker_jaxsync(a):
     jax = _jax_setup(a.devices)
     import jax.numpy as jnp
-    from jaxsync.coupling import topology_pattern
     from jaxsync.sweep import spec as S
-    from jaxsync.sweep.engine import _call, _friction_rate, _pad, _rates, make_chunk_program
+    from jaxsync.sweep.engine import _call, _pad, _rates, make_chunk_program
 
     cfg, built = _build_problem(a.dtype)
     assert built.n_steps == N_STEPS and built.substeps == 1
-    A = topology_pattern(cfg.base.coupling.topology, built.p)[..., None]
-    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
+    pattern = built.pattern
     paths = ("gains.mu2",)
     root_key = S.ic_root_key(cfg.initial)
-    rho_fric = _friction_rate(built)
+    rho_fric = built.rho_fric
     nd = len(jax.devices())
     rss0 = _maxrss_mb()
     progs = {}
@@ -337,7 +335,7 @@ def worker_diffrax(a):
     cfg, built = _build_problem(a.dtype)
     dtype = built.dtype
     term = dfx.ODETerm(lambda t, y, ctx: estimated_state_field(t, y, ctx)[0])
-    pattern = built.gains.K / jnp.asarray(cfg.base.gains.coupling, dtype)
+    pattern = built.pattern
 
     def one(mu2, y0):
         ctx = make_context(built.problem, element_gains(built.gains, pattern, {"gains.mu2": mu2}))

@@ -492,99 +492,43 @@ def run_sweep(cfg, out_dir: Path, **kw) -> int:
 def _run_sweep(cfg, out_dir: Path, *, stop, mh_state, argv=(), chunk_size=None,
                overwrite=False, allow_large=False, max_points=2_000_000, plot=True, devices=None,
                stream=None, shared_grace_s=None) -> int:
+    """Build, open the store, compute this process's pending chunks, then report or assemble
+    (the steps below, each a function); returns the exit code."""
     import jax
 
     from ..build import build
-    from . import multihost
     from . import spec as S
-    from .store import SweepStore
 
     stream = stream or sys.stderr
     out_dir = Path(out_dir)
     built = build(cfg.base)
     S.check_size(cfg, allow_large=allow_large, max_points=max_points, substeps=built.substeps,
                  out_dir=out_dir)
-    paths, pattern, root_key, rho_fric, substeps = sweep_inputs(cfg, built)
-    ic_spec = cfg.initial
-    sweep_id = S.sweep_fingerprint(cfg)
-    N = S.n_total(cfg)
-    N_ic = S.n_ic(cfg)
+    inputs = sweep_inputs(cfg, built)
+    paths, pattern, root_key, rho_fric, substeps = inputs
     # The chunk grid (what the chunk files cover) is the requested chunk size; the compiled
     # batch is that rounded up to the device count (engine padding, never written). So the
     # grid does not depend on the device count: processes of a multi-host run with different
     # numbers of cores still agree on which chunk is whose.
     C = int(chunk_size or cfg.engine.chunk_size)
-    prog = make_chunk_program(built, pattern, paths, ic_spec, root_key, rho_fric, C, devices)
-    n_chunks = -(-N // C)
-    prov = provenance(sweep_id, argv, ic_spec.seed, cfg.base.simulation.precision)
-    prov.update(substeps=substeps, chunk_size=C, batch_per_call=prog.chunk_size, n_total=N,
-                dt=built.dt, n_steps=built.n_steps)
-    store = SweepStore(out_dir, sweep_id, n_chunks, C, N)
+    prog = make_chunk_program(built, pattern, paths, cfg.initial, root_key, rho_fric, C, devices)
     n_proc, proc = jax.process_count(), jax.process_index()
     worker = n_proc > 1 and proc > 0
-    if worker:
-        multihost.attach_worker(store, out_dir, sweep_id, C)
-    else:
-        store.open(S.dump_sweep_yaml(cfg), S.config_dict(cfg), prov, overwrite=overwrite)
-        if n_proc > 1:
-            multihost.announce(sweep_id, C, n_chunks)
-            mh_state["announced"] = True
-    code = 0
-    peer = None            # (process, exit code, reason) of another process that stopped early
+    store = _open_store(cfg, built, prog, C, substeps, out_dir, argv, overwrite, worker,
+                        n_proc, mh_state)
     try:
-        pending = store.pending()
-        if n_proc > 1:
-            # A process's share is fixed by chunk index, not by position in its pending list:
-            # the processes scan the folder at different moments (another may already have
-            # written a chunk), and a positional split would then skip or repeat chunks.
-            pending = [r for r in pending if (r[0] // C) % n_proc == proc]
-        log.info("sweep %s: %d runs, %d pending chunks of %d, substeps %d, %d device(s)",
-                 sweep_id, N, len(pending), C, substeps, prog.n_devices)
-        print(f"jaxsync sweep {cfg.name}: {N} runs ({S.n_gain_points(cfg)} gain sets x {N_ic} "
-              f"ICs), {len(pending)} of {n_chunks} chunks to compute, {prog.n_devices} device(s), "
-              f"dt {built.dt:g} s x {substeps} substeps, T {cfg.base.simulation.T:g} s",
-              file=stream, flush=True)
-        if n_proc > 1:   # this process's share only (the others report their own)
-            progress = Progress(sum(g1 - g0 for g0, g1 in pending), 0, stream,
-                                label=f"process {proc} of {n_proc}: ")
-        else:
-            progress = Progress(N, store.completed_count(), stream)
-        computed = 0
-        for g0, g1 in pending:
-            if stop.requested:
-                break
-            if n_proc > 1 and (peer := multihost.peer_stopped()) is not None:
-                break
-            g = np.arange(g0, g1, dtype=np.int64)
-            a, c = g // N_ic, g % N_ic
-            vals = S.gain_values(cfg, a)
-            V = (np.stack([vals[p] for p in paths], axis=-1) if paths
-                 else np.zeros((g.size, 0)))
-            out = compute_chunk(prog, V, c.astype(np.int32), substeps, built.dt, built.dtype)
-            arrays = {k: out[k].astype(dt) for k, dt in RESULT_FIELDS.items()}
-            store.write_chunk(g0, arrays)
-            computed += 1
-            progress.update(g1 - g0, arrays["status"])
+        computed, peer, progress = _compute_pending(cfg, built, prog, store, C, paths, substeps,
+                                                    stop, n_proc, proc, stream)
+        code = 0
         if n_proc > 1 and not worker and not stop.requested and peer is None:
-            code = multihost.wait_for_workers(
-                store, stop, n_proc, stream,
-                grace_s=multihost.SHARED_GRACE_S if shared_grace_s is None else shared_grace_s)
+            code = _wait_for_workers(store, stop, n_proc, stream, shared_grace_s)
         log.info("chunks_computed=%d", computed)
-        if stop.requested:
-            code = stop.exit_code
-        elif peer is not None:
-            if peer[1] not in EXIT_INTERRUPTED:
-                raise multihost.stopped_error(peer)
-            code = peer[1]
+        code = _stop_code(stop, peer, code)
         if code:
-            what = ("interrupted after the chunk in flight" if stop.requested else
-                    "another process was interrupted")
-            saved = (f"this process saved {progress.done}/{progress.total} runs of its share"
-                     if worker else f"{store.completed_count()}/{N} runs are saved")
-            print(f"jaxsync sweep: {what}; {saved}. Resume with: jaxsync "
-                  + shlex.join(str(a) for a in (argv or ["sweep", "..."])), file=stream, flush=True)
+            _print_resume(stop, worker, progress, store, S.n_total(cfg), argv, stream)
             return code
         if worker:
+            from . import multihost
             multihost.report_done(computed)
             print(f"jaxsync sweep: process {proc} of {n_proc} finished its chunks; process 0 "
                   f"assembles results.nc", file=stream, flush=True)
@@ -596,13 +540,111 @@ def _run_sweep(cfg, out_dir: Path, *, stop, mh_state, argv=(), chunk_size=None,
         store.close()
     print(f"jaxsync sweep: wrote {out_dir / 'results.nc'}", file=stream, flush=True)
     if plot:
-        try:
-            from ..plots import plot_run_dir
-            for pth in plot_run_dir(out_dir):
-                print(f"jaxsync sweep: figure {pth}", file=stream, flush=True)
-        except ImportError:
-            pass
+        _plot(out_dir, stream)
     return code
+
+
+def _open_store(cfg, built, prog, C, substeps, out_dir, argv, overwrite, worker, n_proc,
+                mh_state):
+    """The sweep's store: opened (lock, config, provenance) by process 0, attached to by a
+    worker of a multi-host run; process 0 announces the chunk grid to the others."""
+    from . import multihost
+    from . import spec as S
+    from .store import SweepStore
+    sweep_id, N = S.sweep_fingerprint(cfg), S.n_total(cfg)
+    n_chunks = -(-N // C)
+    prov = provenance(sweep_id, argv, cfg.initial.seed, cfg.base.simulation.precision)
+    prov.update(substeps=substeps, chunk_size=C, batch_per_call=prog.chunk_size, n_total=N,
+                dt=built.dt, n_steps=built.n_steps)
+    store = SweepStore(out_dir, sweep_id, n_chunks, C, N)
+    if worker:
+        multihost.attach_worker(store, out_dir, sweep_id, C)
+    else:
+        store.open(S.dump_sweep_yaml(cfg), S.config_dict(cfg), prov, overwrite=overwrite)
+        if n_proc > 1:
+            multihost.announce(sweep_id, C, n_chunks)
+            mh_state["announced"] = True
+    return store
+
+
+def _compute_pending(cfg, built, prog, store, C, paths, substeps, stop, n_proc, proc, stream):
+    """Compute and write this process's pending chunks, between chunks stopping on a signal
+    or when another process stopped. Returns (chunks computed, the peer that stopped or None,
+    the progress meter)."""
+    from . import multihost
+    from . import spec as S
+    N, N_ic, n_chunks = S.n_total(cfg), S.n_ic(cfg), store.n_chunks
+    pending = store.pending()
+    if n_proc > 1:
+        # A process's share is fixed by chunk index, not by position in its pending list:
+        # the processes scan the folder at different moments (another may already have
+        # written a chunk), and a positional split would then skip or repeat chunks.
+        pending = [r for r in pending if (r[0] // C) % n_proc == proc]
+    log.info("sweep %s: %d runs, %d pending chunks of %d, substeps %d, %d device(s)",
+             store.sweep_id, N, len(pending), C, substeps, prog.n_devices)
+    print(f"jaxsync sweep {cfg.name}: {N} runs ({S.n_gain_points(cfg)} gain sets x {N_ic} "
+          f"ICs), {len(pending)} of {n_chunks} chunks to compute, {prog.n_devices} device(s), "
+          f"dt {built.dt:g} s x {substeps} substeps, T {cfg.base.simulation.T:g} s",
+          file=stream, flush=True)
+    if n_proc > 1:   # this process's share only (the others report their own)
+        progress = Progress(sum(g1 - g0 for g0, g1 in pending), 0, stream,
+                            label=f"process {proc} of {n_proc}: ")
+    else:
+        progress = Progress(N, store.completed_count(), stream)
+    computed, peer = 0, None
+    for g0, g1 in pending:
+        if stop.requested:
+            break
+        if n_proc > 1 and (peer := multihost.peer_stopped()) is not None:
+            break
+        g = np.arange(g0, g1, dtype=np.int64)
+        a, c = g // N_ic, g % N_ic
+        vals = S.gain_values(cfg, a)
+        V = np.stack([vals[p] for p in paths], axis=-1) if paths else np.zeros((g.size, 0))
+        out = compute_chunk(prog, V, c.astype(np.int32), substeps, built.dt, built.dtype)
+        arrays = {k: out[k].astype(dt) for k, dt in RESULT_FIELDS.items()}
+        store.write_chunk(g0, arrays)
+        computed += 1
+        progress.update(g1 - g0, arrays["status"])
+    return computed, peer, progress
+
+
+def _wait_for_workers(store, stop, n_proc, stream, shared_grace_s):
+    from . import multihost
+    return multihost.wait_for_workers(
+        store, stop, n_proc, stream,
+        grace_s=multihost.SHARED_GRACE_S if shared_grace_s is None else shared_grace_s)
+
+
+def _stop_code(stop, peer, code: int) -> int:
+    """The exit code after the chunk loop: a signal's, or that of another process that was
+    interrupted (another process's failure is raised as its error)."""
+    if stop.requested:
+        return stop.exit_code
+    if peer is not None:
+        if peer[1] not in EXIT_INTERRUPTED:
+            from . import multihost
+            raise multihost.stopped_error(peer)
+        return peer[1]
+    return code
+
+
+def _print_resume(stop, worker, progress, store, N, argv, stream) -> None:
+    what = ("interrupted after the chunk in flight" if stop.requested else
+            "another process was interrupted")
+    saved = (f"this process saved {progress.done}/{progress.total} runs of its share"
+             if worker else f"{store.completed_count()}/{N} runs are saved")
+    print(f"jaxsync sweep: {what}; {saved}. Resume with: jaxsync "
+          + shlex.join(str(a) for a in (argv or ["sweep", "..."])), file=stream, flush=True)
+
+
+def _plot(out_dir, stream) -> None:
+    try:
+        from ..plots import plot_run_dir
+        for pth in plot_run_dir(out_dir):
+            print(f"jaxsync sweep: figure {pth}", file=stream, flush=True)
+    except ImportError:
+        pass
 
 
 def assemble(cfg, built, pattern, store, out_dir: Path, substeps: int):
