@@ -1,10 +1,11 @@
 /* C reference of the two-Pelican observer-based closed loop, for benchmarks/sweep_throughput.py.
  *
- * The same loop as benchmarks/numpy_reference.py (THEORY §4.2, §9), friction-free:
+ * The same loop as benchmarks/numpy_reference.py (docs/equations.md, "One field evaluation"),
+ * friction-free:
  *   two Pelican arms, controller (14)-(16), observer (19), the algebraic loop solved as
  *   M_c x = y per joint (Lemma 2), all-to-all coupling K12 = K21 = 1, K_p = 10, K_d = 1,
- *   mu1 = 50.25, mu2 per trajectory; q_d of THEORY §9 (b, c, omega as numpy_reference.qd_pelican,
- *   a = (2.0, 1.8)); classical RK4 at dt = 1 ms.
+ *   mu1 = 50.25, mu2 per trajectory; q_d of docs/conventions.md#desired-trajectories (b, c,
+ *   omega as numpy_reference.qd_pelican, a = (2.0, 1.8)); classical RK4 at dt = 1 ms.
  * A batch of trajectories with deterministic, different initial states and mu2 (ic() below;
  * sweep_throughput.py reproduces it bit for bit in NumPy to check the result). OpenMP over the
  * batch (static schedule), each thread integrating its trajectories one after another. The
@@ -147,7 +148,8 @@ typedef struct {
     REAL Mci[2][2][2]; /* (M_c^(l))^-1 [l][i][j] */
 } FN(Par);
 
-/* q_d, q_dot_d, q_ddot_d (per joint) of THEORY §9 at t (numpy_reference.qd_pelican). */
+/* q_d, q_dot_d, q_ddot_d (per joint) of the Pelican benchmark trajectory at t
+   (docs/conventions.md#desired-trajectories; numpy_reference.qd_pelican). */
 static void FN(qd_pelican)(REAL t, REAL out[6]) {
     static const double b[2] = {M_PI / 4, M_PI / 3}, c[2] = {M_PI / 9, M_PI / 6},
                         w[2] = {4.0, 3.0}, a[2] = {2.0, 1.8};

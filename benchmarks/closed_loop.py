@@ -1,9 +1,9 @@
 """Benchmark: one closed loop (two Pelicans, observer-based, friction-free plant, 5 s at 1 ms).
 
-Side by side in one run: jaxsync (jit; compile time reported apart from run time), an
-independent NumPy RK4 of the same equations (benchmarks/numpy_reference.py) and scipy's
-solve_ivp (RK45, rtol 1e-8, atol 1e-10, the tolerances of THEORY §8) on the NumPy vector field.
-Prints a table and writes benchmarks/results/closed_loop.json.
+Side by side in one run: jaxsync (jit; compile time reported apart from run time), an independent
+NumPy RK4 of the same equations (benchmarks/numpy_reference.py) and scipy's solve_ivp (RK45, rtol
+1e-8, atol 1e-10: step 1 of docs/sweeps.md#an-honest-procedure-for-empirical-regions) on the NumPy
+vector field. Prints a table and writes benchmarks/results/closed_loop.json.
 
     python benchmarks/closed_loop.py [--repeats 5]
 """

@@ -1,8 +1,10 @@
 """An independent NumPy implementation of the two-Pelican observer-based closed loop.
 
-Written from THEORY §4.2 and §9 directly, sharing no code with jaxsync, so it serves both as the
-differential-test reference (RELIABILITY B5) and as the NumPy baseline of the benchmarks. The
-batched form (leading batch axis B) is vectorised across trajectories.
+Written from docs/equations.md ("One field evaluation, stage by stage", "Benchmark plant: the
+Pelican arm") and docs/conventions.md#desired-trajectories directly, sharing no code with jaxsync,
+so it serves both as the differential-test reference (test B5 of docs/reliability.md) and as the
+NumPy baseline of the benchmarks. The batched form (leading batch axis B) is vectorised across
+trajectories.
 
 State layout per trajectory: (q, q_dot, q_hat, v_hat), each (p, 2).
 """

@@ -1,10 +1,11 @@
 # Two 4-DOF robots standing in for the paper's Philips CFT transposers (Section VII).
 #
-# ASSUMPTIONS: the CFT robot's dynamic model, friction and the experiment's gains, trajectory
-# and sampling time are NOT public (THEORY §0, pitfall 20). The plant here is jaxsync's own
-# 4-DOF stand-in (jaxsync/robots/cft_standin.py documents every value and why), with its
-# illustrative friction of the paper's form (3). Only K12 = K21 = 100 / 0 are printed in the
-# paper; see configs/paper_fig3*.yaml for that comparison.
+# ASSUMPTIONS: the CFT robot's dynamic model, friction and the experiment's gains, trajectory and
+# sampling time are NOT public (docs/equations.md#sources-and-missing-data;
+# docs/sweeps.md#things-that-go-wrong, item 20). The plant here is jaxsync's own 4-DOF stand-in
+# (jaxsync/robots/cft_standin.py documents every value and why), with its illustrative friction of
+# the paper's form (3). Only K12 = K21 = 100 / 0 are printed in the paper; see
+# configs/paper_fig3*.yaml for that comparison.
 name: cft_standin_pair
 description: two CFT stand-ins (assumed parameters), observer-based, friction compensated
 robots:

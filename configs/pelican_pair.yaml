@@ -1,20 +1,20 @@
-# Two Pelican arms (Kelly, Santibanez & Loria 2005, Table 5.1; THEORY §9) synchronised with the
-# observer-based controller (14)-(16), (19) and friction compensation (47).
+# Two Pelican arms (Kelly, Santibanez & Loria 2005, Table 5.1; docs/conventions.md#robot-families)
+# synchronised with the observer-based controller (14)-(16), (19) and friction compensation (47).
 #
 # ASSUMPTIONS (not from the paper, whose experiment used a CFT transposer with unpublished
 # parameters and gains):
 #  - plant friction: the values often quoted for the CICESE arm (Reyes & Kelly 2001), marked
-#    unverified in THEORY §9; used only as illustrative data;
+#    unverified (docs/conventions.md#robot-families); used only as illustrative data;
 #  - gains: K_p = 10, K_d = 1 and (mu1, mu2) = (50.25, 6700), which satisfy the printed
-#    Theorem 3 bounds (43)/(44) with eta0 = 0.187 (THEORY §10);
-#  - initial errors: THEORY §10's sanity-check case, with velocity-estimate errors so the
-#    observer has work to do (pitfall 6).
+#    Theorem 3 bounds (43)/(44) with eta0 = 0.187 (docs/bounds.md#worked-example-two-pelicans);
+#  - initial errors: those of the same worked example, with velocity-estimate errors so the
+#    observer has work to do (docs/sweeps.md#things-that-go-wrong, item 6).
 name: pelican_pair
-description: two Pelicans, observer-based, friction compensated (THEORY §10 sanity check)
+description: two Pelicans, observer-based, friction compensated (docs/bounds.md's worked example)
 robots:
   family: pelican
   count: 2
-  friction:            # illustrative, unverified (THEORY §9 [U]); B_f2 = 0: Coulomb + viscous
+  friction:            # illustrative, unverified (docs/conventions.md); B_f2 = 0: Coulomb + viscous
     B_v: [2.288, 0.175]
     B_f1: [7.17, 1.734]
     w1: [50.0, 50.0]

@@ -1,7 +1,8 @@
 """Small dense linear algebra written out in jnp, with no LAPACK custom calls.
 
 For n = 2 the closed form is used: ``jnp.linalg.solve`` on 2 x 2 systems was measured 4-5x
-slower than component form on CPU (issue 4). Larger n use an unrolled Cholesky (M is SPD, P1).
+slower than component form on CPU (docs/sweeps.md, "Why the kernel is written the way it is").
+Larger n use an unrolled Cholesky (M is SPD, P1).
 LAPACK custom calls (eigvals, inv, cholesky) are also avoided because, run concurrently on
 several CPU host devices, they hung the sweep engine (jax 0.10.2, measured: a sharded batch
 with ``jnp.linalg.eigvals`` deadlocked in most tries, the same batch without it never).
@@ -84,8 +85,8 @@ def _matmul_fixed_order(A, B):
     """A @ B for small square matrices as a Python-unrolled sum over k of rank-1 products:
     every entry is accumulated k = 0, 1, ... in that order whatever the batch shape. Under
     vmap a matmul becomes a batched dot_general, and a jnp.sum a reduce, whose blocking and
-    order XLA picks per batch shape: their rounding then depends on the chunk size (issue 4,
-    RELIABILITY B7/E1). Elementwise code does not."""
+    order XLA picks per batch shape: their rounding then depends on the chunk size (tests B7
+    and E1 of docs/reliability.md, "Test catalogue"). Elementwise code does not."""
     acc = A[:, 0:1] * B[0:1, :]
     for k in range(1, A.shape[-1]):
         acc = acc + A[:, k:k + 1] * B[k:k + 1, :]

@@ -1,4 +1,4 @@
-"""Strict YAML loading for config files (RELIABILITY §0 item 6, §4 A3, A4, A11–A14).
+"""Strict YAML loading for config files (docs/reliability.md, "Bad input"; tests A3, A4, A11-A14).
 
 Built on ``yaml.SafeLoader`` but closes its traps:
 

@@ -34,8 +34,9 @@ __all__ = ["bounds_for_config", "compute_bounds", "format_bounds_report", "NOTES
 NOTES = (
     "constants are sampled+refined ATTAINED values of the controller's model (dense Sobol "
     "sampling refined by L-BFGS-B): estimates from inside, not certificates",
-    "Theorem 3 gives SUFFICIENT conditions only (of a proof sketch, THEORY §5.3): gains that "
-    "violate them may well converge, and the conditions are no test oracle for simulations",
+    "Theorem 3 gives SUFFICIENT conditions only (of a proof sketch, docs/bounds.md, 'Gaps in "
+    "the proof sketch'): gains that violate them may well converge, and the conditions are no "
+    "test oracle for simulations",
     "the bounds are a design tool: they use the CONTROLLER's model team, not the plant",
 )
 
@@ -222,7 +223,7 @@ def format_bounds_report(rep: dict) -> str:
                  f"used here as given")
     cons = rep.get("constants")
     if cons:
-        L += ["", "model constants per robot (THEORY §2 P1-P4)"]
+        L += ["", "model constants per robot (P1-P4, docs/bounds.md#model-constants)"]
         head = ("robot".ljust(7) + "".join(h.rjust(12) for h in
                                            ("M_m", "M_M", "C_M", "M_pM", "V_M")) + "   method")
         L += [head, "-" * len(head)]

@@ -1,8 +1,8 @@
 """The ONLY place where validated config becomes arrays: RunConfig -> Problem, Gains, State.
 
-Config objects never reach compute (DESIGN §4.6). Anything the schema could not check (family
-parameter names, friction shapes, trajectory completeness) is checked here and reported as a
-``ConfigError`` naming the key path.
+Config objects never reach compute (docs/README.md, "Architecture"). Anything the schema
+could not check (family parameter names, friction shapes, trajectory completeness) is checked
+here and reported as a ``ConfigError`` naming the key path.
 """
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Coupling gains K_ij and the coupling matrix M_c (THEORY §3, (12) and Lemma 1).
+"""Coupling gains K_ij and the coupling matrix M_c ((12) and Lemma 1;
+docs/equations.md, "The coupling matrix M_c (12) and Lemma 1").
 
 K has shape (p, p, n): K[i, j, l] >= 0 is the l-th diagonal entry of K_ij, the gain with which
 robot i (the receiver) is coupled to robot j; K[i, i] = 0.
@@ -80,7 +81,8 @@ def coupling_matrix_inverse(K):
     """(M_c^(l))^-1 for every joint, (n, p, p). M_c is a nonsingular M-matrix for K >= 0
     (Lemma 1) but not symmetric when K_ij != K_ji, so not Cholesky: strictly diagonally
     dominant, so Gauss-Jordan without pivoting is stable (and needs no LAPACK call).
-    Computed once per gain set: M_c is constant (pitfall 18)."""
+    Computed once per gain set: M_c is constant (docs/sweeps.md, "Things that go wrong",
+    item 18)."""
     return inv_diag_dominant(coupling_matrix(K))
 
 

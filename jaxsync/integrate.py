@@ -2,7 +2,8 @@
 
 RK4's stability region reaches |h lambda| ~ 2.785 on the real axis and ~ 2.828 on the imaginary
 axis; its ACCURACY regime, where a bounded run can be trusted, is taken as h rho <= 0.5 with rho
-the spectral radius of the closed-loop linearisation (RELIABILITY §0 item 3, rule v2).
+the spectral radius of the closed-loop linearisation (docs/status.md,
+"Step size and the accuracy regime", and rule v2).
 """
 from __future__ import annotations
 

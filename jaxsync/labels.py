@@ -1,4 +1,5 @@
-"""Telling integrator instability from controller divergence: rule v2 (RELIABILITY §0 item 3).
+"""Telling integrator instability from controller divergence: rule v2
+(docs/status.md, "Finer-step confirmation: rule v2").
 
 A run that blew up, or whose step h is outside RK4's accuracy regime (h rho > 0.5), is rerun at
 h1 = min(h/2, 0.5/rho) (rounded down to h / 2^j) and at h1/2:
@@ -23,7 +24,7 @@ from .integrate import ACCURACY_LIMIT
 __all__ = ["needs_confirmation", "confirmation_substeps", "rule_v2", "METRIC_RTOL"]
 
 #: relative change of the compared metric (peak ||s_c||) between h and h1 above which a bounded,
-#: under-resolved run is labelled UNDER_RESOLVED (RELIABILITY B11: 1 %).
+#: under-resolved run is labelled UNDER_RESOLVED (1 %; test B11 of docs/reliability.md).
 METRIC_RTOL = 0.01
 
 

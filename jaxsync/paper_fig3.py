@@ -1,16 +1,19 @@
-"""The paper's Section VII / Fig. 3 comparison, reproduced IN KIND (issue 5 item 4).
+"""The paper's Section VII / Fig. 3 comparison, reproduced IN KIND
+(docs/sweeps.md, "The paper's experiment, reproduced in kind").
 
 Two robots under the observer-based controller (47)/(14)/(19): mutual synchronisation with
 K12 = K21 = 100 (``configs/paper_fig3_coupled.yaml``) against the uncoupled tracking controller
 K12 = K21 = 0 (``configs/paper_fig3_uncoupled.yaml``). The two configs differ only in
 ``gains.coupling``. The robot model, model mismatch, disturbance, gains, trajectory and initial
-errors are ASSUMPTIONS by jaxsync (the CFT transposer data are not public, pitfall 20); the
-config comments give each choice and its reason.
+errors are ASSUMPTIONS by jaxsync (the CFT transposer data are not public, docs/sweeps.md,
+"Things that go wrong", item 20); the config comments give each choice and its reason.
 
-Coupling only matters under a robot-dependent disturbance or a model mismatch (THEORY §3, pitfall
-7). For p = 2, e_12 = (I + K12 + K21)^-1 (s_1 - s_2), so the cross error is attenuated by about
-1 / (1 + K12 + K21) = 1/201 relative to the uncoupled case, less the part of the observer bias
-that M_c^-1 does not attenuate (THEORY §4.5).
+Coupling only matters under a robot-dependent disturbance or a model mismatch
+(docs/equations.md, "Error dynamics and what follows from them"; docs/sweeps.md, "Things that
+go wrong", item 7). For p = 2, e_12 = (I + K12 + K21)^-1 (s_1 - s_2), so the cross error is
+attenuated by about 1 / (1 + K12 + K21) = 1/201 relative to the uncoupled case, less the part
+of the observer bias that M_c^-1 does not attenuate (docs/equations.md, "Error dynamics and what
+follows from them", "Where coupling matters").
 
 ``run_fig3(out_dir)`` runs both configs (a standard run folder each: resolved_config.yaml,
 trajectory.npz, summary.json), draws ``fig3.png``/``fig3.pdf`` and writes ``fig3_numbers.json``
@@ -132,7 +135,8 @@ def _check_precision(cfg):
     if cfg.simulation.precision == "float64" and not jax.config.jax_enable_x64:
         raise RuntimeError("float64 runs need jax_enable_x64: call "
                            "jax.config.update('jax_enable_x64', True) first (the library never "
-                           "flips it, DESIGN §4.10); `python -m jaxsync.paper_fig3` does")
+                           "flips it, docs/conventions.md#precision-and-jax-set-up); "
+                           "`python -m jaxsync.paper_fig3` does")
 
 
 def run_fig3(out_dir, overrides: Iterable[str] = (), joint: int = 0,

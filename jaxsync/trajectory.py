@@ -18,8 +18,8 @@ __all__ = ["PelicanBenchmark", "Sinusoids", "Constant", "velocity_bound"]
 
 @pytree_dataclass
 class PelicanBenchmark:
-    """q_d,k(t) = (b_k + c_k sin(omega_k t)) (1 - exp(-a_k t^3))  (THEORY §9; the a_k are
-    unverified recollections, see there). All fields (n,)."""
+    """q_d,k(t) = (b_k + c_k sin(omega_k t)) (1 - exp(-a_k t^3))  (the a_k are
+    unverified recollections, docs/conventions.md, "Desired trajectories"). All fields (n,)."""
 
     b: Any
     c: Any

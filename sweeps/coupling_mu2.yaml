@@ -1,13 +1,14 @@
-# Coupling gain K12 = K21 x mu2 with an imperfect model, so the coupling matters (THEORY §4.5):
-# with identical robots and an exact model the errors converge for every coupling and the
-# printed bounds do not depend on it. Here the controller's model has 0.9 x the true masses and
-# the robots get DIFFERENT bounded torque disturbances, which bias the observer
-# (q_tilde ~ M^-1 d / mu2, z ~ mu1 q_tilde): the loop no longer converges to zero, and the
-# synchronisation error e12 settles at a level the coupling attenuates (~1/(1 + 2k)) only when
-# K_d mu1 / (mu2 M_m) << 1, i.e. at large mu2. The initial errors are tiny (radius 0.01), so
-# peak_e_pair = sup_t |q_1 - q_2| is the disturbance-driven synchronisation error of THEORY §4.5's
-# table, not an initial transient. Every run is BOUNDED (no convergence to zero: a
-# practical-synchronisation study), so the default converged-fraction heatmap is empty; draw
+# Coupling gain K12 = K21 x mu2 with an imperfect model, so the coupling matters ("Where coupling
+# matters" in docs/equations.md#error-dynamics-and-what-follows-from-them): with identical robots
+# and an exact model the errors converge for every coupling and the printed bounds do not depend on
+# it. Here the controller's model has 0.9 x the true masses and the robots get DIFFERENT bounded
+# torque disturbances, which bias the observer (q_tilde ~ M^-1 d / mu2, z ~ mu1 q_tilde): the loop
+# no longer converges to zero, and the synchronisation error e12 settles at a level the coupling
+# attenuates (~1/(1 + 2k)) only when K_d mu1 / (mu2 M_m) << 1, i.e. at large mu2. The initial errors
+# are tiny (radius 0.01), so peak_e_pair = sup_t |q_1 - q_2| is the disturbance-driven
+# synchronisation error measured in the same section (sup|e12| for K = 0 / 1 / 10), not an initial
+# transient. Every run is BOUNDED (no convergence to zero: a practical-synchronisation study), so
+# the default converged-fraction heatmap is empty; draw
 #   jaxsync.plots.heatmap(ds, stem, "coupling", "mu2", color="peak_e_pair")   (min over ICs)
 # or compare final_e (tracking, not attenuated by coupling) with peak_e_pair (attenuated).
 #   jaxsync sweep sweeps/coupling_mu2.yaml -o runs/coupling_mu2

@@ -22,7 +22,8 @@ def pelican_team(scales=(1.0, 1.0), friction=None):
 
 
 def illustrative_friction(p=P):
-    """THEORY §9 [U] friction values, only as illustrative data."""
+    """Friction values quoted for the Pelican but unverified (docs/conventions.md#robot-families),
+    only as illustrative data."""
     f = Friction(B_v=jnp.array([2.288, 0.175]), B_f1=jnp.array([7.17, 1.734]),
                  w1=jnp.array([50.0, 50.0]), B_f2=jnp.zeros(2), w2=jnp.zeros(2))
     return stack([f] * p)
@@ -49,7 +50,8 @@ def gains(K_p=10.0, K_d=1.0, mu1=50.25, mu2=6700.0, k=1.0, topology="all_to_all"
                  mu2=jnp.asarray(mu2), K=K, friction_comp=jnp.asarray(fc))
 
 
-E0 = jnp.array([[0.3, -0.2], [-0.2, 0.4]])   # THEORY §10 sanity-check initial errors [rad]
+#: initial errors [rad] of the worked example (docs/bounds.md#worked-example-two-pelicans)
+E0 = jnp.array([[0.3, -0.2], [-0.2, 0.4]])
 THR = Thresholds(tol_abs=1e-3, tol_rel=1e-3, window=1.0, cap=1e10)
 
 

@@ -1,6 +1,7 @@
 """Tests of jaxsync.bounds: model constants, Section V tuning, optimal eta0, Theorem 3 margin.
 
-Reference values are THEORY §10 (two identical Pelicans, V_M = 2.3343 for a = (2, 2)).
+Reference values are those of docs/bounds.md, "Worked example: two Pelicans"
+(two identical Pelicans, V_M = 2.3343 for a = (2, 2)).
 """
 import dataclasses
 import json
@@ -41,7 +42,7 @@ SYLVESTER_BOUNDARY_GUARD = 1e-8
 #: within this relative distance of ours.
 RTOL_FLAT_OPTIMUM = 1e-6
 
-V_M_A22 = 2.3343      # THEORY §10, a = (2.0, 2.0)
+V_M_A22 = 2.3343      # docs/bounds.md#worked-example-two-pelicans, a = (2.0, 2.0)
 V_M_A218 = 2.2208     # a = (2.0, 1.8)
 
 
@@ -123,7 +124,7 @@ def test_team_constants_cache_and_stacked(V_M):
     assert close(out2[1].M_m, out[2].M_m, RTOL_NUMERIC_CONSTANTS)
 
 
-# --- THEORY §10 main case -----------------------------------------------------------------------
+# --- the main case of docs/bounds.md#worked-example-two-pelicans ------------------------------
 
 def test_main_case_s10(team):
     Kd, K, e0 = 1.0, 1.0, 0.02
@@ -160,8 +161,9 @@ def test_main_case_s10(team):
     assert close(g["mu2"], 6545, RTOL_4SF)
 
 
-# The §10 table: (variant, K_d, K, mu1_inf, mu1*, mu1, mu2*(0.02), eta0*, mu2*(eta0*),
-# global (mu1, eta0, mu2)); each number with the rtol its printed precision allows.
+# The Section V table of docs/bounds.md#worked-example-two-pelicans: (variant, K_d, K, mu1_inf,
+# mu1*, mu1, mu2*(0.02), eta0*, mu2*(eta0*), global (mu1, eta0, mu2)); each number with the rtol its
+# printed precision allows.
 S4, S3, S2 = RTOL_4SF, RTOL_3SF, RTOL_2SF
 TABLE = [
     ("printed", 0.5, 1.0, (2.95, S3), (5.66, S3), (11.3, S3), (1464, S4), (0.037, S2),
@@ -189,7 +191,7 @@ def test_theory_table_rows(team, row):
              "glob eta0", "glob mu2"]
     for name, val, (ref, rtol) in zip(names, got, row[3:]):
         assert close(val, ref, rtol), (name, val, ref)
-    assert t["mu2_binding"] == "mu2*"                  # the PD term is non-binding (§10)
+    assert t["mu2_binding"] == "mu2*"                  # the PD term is non-binding (worked example)
     # The optimum over mu1 is flat: the table's rounded location is as good as ours.
     at_table = B.optimal_eta0(team, Kd, row[9][0], K, variant)["mu2"]
     assert at_table >= g["mu2"] * (1 - 1e-12)
@@ -199,7 +201,8 @@ def test_theory_table_rows(team, row):
 # --- consistency of the jitted margin -----------------------------------------------------------
 
 def _mv_reference(c, i, K_d, Kc, mu1, mu2, e0, variant):
-    """M_vi of (37)-(41) written out independently from THEORY §5.3 (robot i)."""
+    """M_vi of (37)-(41) written out independently from docs/bounds.md,
+    "M_v and Lemma 3" (robot i)."""
     V, p = c["V_M"], len(c["M_m"])
     Mm, MM, CM, MpM = c["M_m"], c["M_M"], c["C_M"], c["M_pM"]
     if variant == "sign_safe":
@@ -266,7 +269,7 @@ def test_best_eta0_margin_and_requirements(pel_cf, V_M):
     other = B.closed_form_pelican_constants(
         dataclasses.replace(Pelican.default(), m2=jnp.asarray(2 * 2.0458)), V_M)
     # (Each (team size, variant) pair costs compilations: identical robots are covered by the
-    # §10 tests; here a heterogeneous pair in every variant and a triple in one.)
+    # worked-example tests; here a heterogeneous pair in every variant and a triple in one.)
     for team, variants in (([pel_cf, other], B.VARIANTS), ([pel_cf, other, pel_cf], ("printed",))):
         bc = B.BoundConstants.from_model_constants(team)
         p = len(team)

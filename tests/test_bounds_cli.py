@@ -1,7 +1,7 @@
-"""`jaxsync bounds` end to end (in-process CLI): the report reproduces THEORY §10, agrees with an
-independent computation from jaxsync.bounds (closed-form Pelican constants), writes strict JSON
-with the same numbers, handles every variant, reports infeasibility as a value, exits 2 on bad
-input; and a sufficiency smoke test: bound-satisfying gains converge in simulation.
+"""`jaxsync bounds` end to end (in-process CLI): the report reproduces docs/bounds.md's worked
+example, agrees with an independent computation from jaxsync.bounds (closed-form Pelican constants),
+writes strict JSON with the same numbers, handles every variant, reports infeasibility as a value,
+exits 2 on bad input; and a sufficiency smoke test: bound-satisfying gains converge in simulation.
 """
 import json
 import math
@@ -25,10 +25,10 @@ from jaxsync.trajectory import PelicanBenchmark, velocity_bound  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = str(ROOT / "configs" / "pelican_pair.yaml")
-A22 = "trajectory.a=[2.0,2.0]"     # THEORY §10 uses the conservative a2 = 2.0
+A22 = "trajectory.a=[2.0,2.0]"     # the worked example uses the conservative a2 = 2.0
 
-#: Table figures of THEORY §10, quoted to 4 / 3 / 2 significant figures (half a unit of the
-#: last digit relative to a leading 1: the loosest case).
+#: Table figures of docs/bounds.md#worked-example-two-pelicans, quoted to 4 / 3 / 2 significant
+#: figures (half a unit of the last digit relative to a leading 1: the loosest case).
 RTOL_4SF, RTOL_3SF, RTOL_2SF = 5e-4, 5e-3, 5e-2
 #: Sampled+refined constants vs the closed form (test_bounds: ~1e-9), propagated through
 #: smooth formulas.
@@ -71,7 +71,8 @@ def test_shipped_config_matches_independent_computation(tmp_path, capsys):
     _header_ok(out, "printed")
     assert "same model as robot 0 (computed once)" in out
     assert [f.name for f in tmp_path.iterdir()] == ["out.json"]      # atomic: no temp left
-    # Independent: the trajectory as THEORY §9 defines it, closed-form Pelican constants.
+    # Independent: the trajectory as docs/conventions.md#desired-trajectories defines it,
+    # closed-form Pelican constants.
     V = velocity_bound(PelicanBenchmark.default(a=(2.0, 1.8)), 10.0)
     assert close(V, 2.2208, RTOL_4SF) and close(rep["V_M"], V, 1e-12)
     cf = B.closed_form_pelican_constants(Pelican.default(), V)
@@ -123,7 +124,8 @@ def test_theory_s10_reproduced(tmp_path, capsys):
 
 
 def test_config_gains_satisfy_theorem3_with_best_eta0(capsys, tmp_path):
-    """THEORY §10: (mu1, mu2) = (50.25, 6700) satisfy (43)/(44) with eta0 = 0.187."""
+    """Worked example (docs/bounds.md): (mu1, mu2) = (50.25, 6700) satisfy (43)/(44) with
+    eta0 = 0.187."""
     rc, out, err, rep = run_bounds(capsys, A22, json_path=tmp_path / "g.json")
     assert rc == 0, err
     best = rep["theorem3"]["best_eta0"]
@@ -136,7 +138,7 @@ def test_config_gains_satisfy_theorem3_with_best_eta0(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("variant, mu1_inf, mu1_star, glob", [
-    # THEORY §10 table: the corrected variant keeps the printed M_v entries.
+    # Worked-example table (docs/bounds.md): the corrected variant keeps the printed M_v entries.
     ("corrected", (11.4, RTOL_3SF), (14.09, RTOL_4SF), None),
     # sign-safe, K_d = 1, K = 1 (the config's all_to_all x 1).
     ("sign_safe", (212, RTOL_3SF), (215, RTOL_3SF), ((836, RTOL_3SF), (3.08, RTOL_3SF),
@@ -150,7 +152,7 @@ def test_variants(capsys, tmp_path, variant, mu1_inf, mu1_star, glob):
     assert rep["variant"] == variant
     assert close(rep["mu1_inf_max"], *mu1_inf) and close(rep["mu1_star_max"], *mu1_star)
     if variant == "corrected":
-        assert close(rep["pd_term_max"], -224, RTOL_3SF)        # THEORY §10: -224 corrected
+        assert close(rep["pd_term_max"], -224, RTOL_3SF)        # worked example: -224 corrected
         assert close(rep["mu2_star_max"], 18873, RTOL_4SF)
     else:
         g = rep["global_optimum"]
@@ -195,8 +197,9 @@ def test_unwritable_json_exits_3(capsys, tmp_path):
 
 
 def test_sufficiency_smoke_margin_positive_converges():
-    """Issue 3: gains with a positive Theorem 3 margin and small initial errors converge.
-    (Sufficient only: the converse is not tested, low gains converge too, THEORY §10.)"""
+    """Gains with a positive Theorem 3 margin and small initial errors converge.
+    (Sufficient only: the converse is not tested, low gains converge too, as in
+    docs/bounds.md, "Worked example: two Pelicans".)"""
     cfg = load_run_config(CFG, ["simulation.T=8.0", "initial.e0=0.05", "initial.z0=0.1"])
     rep = compute_bounds(cfg, variant="printed")
     best = rep["theorem3"]["best_eta0"]

@@ -1,5 +1,6 @@
-"""Closed-loop correctness (issue 2): Lemma 2, the full-state loop (10)/(11), decoupling at
-K = 0, observer invariance, master-slave, RK4 order and agreement with scipy DOP853."""
+"""Closed-loop correctness (tests B3, B4, B6 of docs/reliability.md): Lemma 2, the full-state loop
+(10)/(11), decoupling at K = 0, observer invariance, master-slave, RK4 order and agreement with
+scipy DOP853."""
 import jax
 import jax.flatten_util
 import jax.numpy as jnp
@@ -27,7 +28,8 @@ ROUNDOFF = 1e-10
 V_INTEGRATION_TOL = 1e-8
 
 rng = np.random.default_rng(7)
-Z0 = jnp.array([[2.0, -2.0], [-1.0, 1.5]])   # THEORY §10 velocity-estimate errors [rad/s]
+#: velocity-estimate errors [rad/s] of docs/bounds.md#worked-example-two-pelicans
+Z0 = jnp.array([[2.0, -2.0], [-1.0, 1.5]])
 
 
 def random_state(p=2, n=2, scale=1.0):
@@ -132,8 +134,9 @@ def test_zero_coupling_is_p_independent_trackers():
 
 
 def test_observer_errors_stay_zero_with_exact_model_and_estimated_equals_full_state():
-    """THEORY §4.3: q_hat(0) = q(0), v_hat(0) = q_dot(0), exact model -> q_tilde = z = 0 for
-    all t, and the estimated-state loop coincides with the full-state loop."""
+    """Trivial observer (docs/equations.md#error-dynamics-and-what-follows-from-them): q_hat(0) =
+    q(0), v_hat(0) = q_dot(0), exact model -> q_tilde = z = 0 for all t, and the estimated-state
+    loop coincides with the full-state loop."""
     prob, g = H.problem(), H.gains(k=1.0)
     y0 = H.state()
     kw = dict(n_steps=2000, substeps=1, record_every=50)
@@ -145,13 +148,14 @@ def test_observer_errors_stay_zero_with_exact_model_and_estimated_equals_full_st
 
 
 def test_observer_converges_from_velocity_estimate_error():
-    """THEORY §10: z(0) = ((2,-2),(-1,1.5)) rad/s, low gains mu1 = 20, mu2 = 300 -> converges."""
+    """Worked example (docs/bounds.md): z(0) = ((2,-2),(-1,1.5)) rad/s, low gains mu1 = 20,
+    mu2 = 300 -> converges."""
     prob, g = H.problem(), H.gains(mu1=20.0, mu2=300.0)
     m, _ = simulate_jit(prob, g, H.state(z0=Z0), 1e-3, H.THR, n_steps=10000, substeps=1)
     assert int(m.status) == Status.CONVERGED
     assert float(np.max(m.final_z)) < 1e-3
-    # THEORY §10: the decay is the s-mode rate of (10), about 1.39 1/s; 10 % covers the
-    # envelope-fit bias of the 64-bin estimate.
+    # docs/bounds.md#worked-example-two-pelicans: the decay is the s-mode rate of (10), about
+    # 1.39 1/s; 10 % covers the envelope-fit bias of the 64-bin estimate.
     assert abs(float(m.decay_rate) - 1.39) < 0.14
 
 

@@ -1,4 +1,5 @@
-"""Config loading and validation: RELIABILITY §4 A1–A5, A7, A10–A14, A17, A18."""
+"""Config loading and validation: tests A1-A5, A7, A10-A14, A17, A18 of docs/reliability.md,
+"Test catalogue"."""
 from __future__ import annotations
 
 import copy

@@ -1,6 +1,7 @@
-"""B5: the jaxsync estimated-state vector field against an independent NumPy implementation of
-(6), (14)-(16), (19), (47) and the Lemma 2 solve (benchmarks/numpy_reference.py, written from
-THEORY §4.2/§9 without sharing code), on 20 random admissible gain/state sets, float64."""
+"""B5: the jaxsync estimated-state vector field against an independent NumPy implementation of (6),
+(14)-(16), (19), (47) and the Lemma 2 solve (benchmarks/numpy_reference.py, written from
+docs/equations.md, "One field evaluation", without sharing code), on 20 random admissible gain/state
+sets, float64."""
 import sys
 from pathlib import Path
 
@@ -15,7 +16,8 @@ from jaxsync.types import Friction, Gains, State
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import numpy_reference as R  # noqa: E402
 
-#: rtol of RELIABILITY B5 for float64 (the two implementations differ only in operation order).
+#: rtol of test B5 (docs/reliability.md) for float64 (the two implementations differ only in
+#: operation order).
 RTOL = 1e-8
 
 

@@ -1,4 +1,5 @@
-"""Issue 5 item 4: the paper's Fig. 3 comparison in kind (configs/paper_fig3_*.yaml).
+"""The paper's Fig. 3 comparison in kind (configs/paper_fig3_*.yaml; docs/sweeps.md, "The
+paper's experiment, reproduced in kind").
 
 Coupled (K12 = K21 = 100) against uncoupled (K = 0) under the configs' ASSUMED model mismatch
 and robot-dependent disturbance: the cross error e_12 is attenuated by about 1/(1 + K12 + K21)
@@ -28,7 +29,7 @@ SYNC_MARGIN = 0.05
 #: coupled sup|e_12| < ATTENUATION_MARGIN x uncoupled sup|e_12|                  [0.0070]
 ATTENUATION_MARGIN = 0.05
 #: coupled/uncoupled sup|e_12| lies within this band times the ideal 1/(1 + K12 + K21) = 1/201
-#: (the observer bias, THEORY §4.5, makes it somewhat worse than ideal)              [1.41]
+#: (the observer bias of docs/equations.md, "Error dynamics", makes it worse than ideal)  [1.41]
 IDEAL_BAND = (0.5, 3.0)
 #: uncoupled sup|e_12| > UNCOUPLED_MIN_RATIO x uncoupled sup|e_11|: without coupling the cross
 #: error is NOT small, so the attenuation is the coupling's doing                  [1.16]
@@ -55,7 +56,8 @@ def test_configs_differ_only_in_coupling():
     for d in (c, u):
         d.pop("name"), d.pop("description"), d["gains"].pop("coupling")
     assert c == u
-    # the effect needs an unmodelled, robot-dependent torque and/or a mismatch (pitfall 7)
+    # the effect needs an unmodelled, robot-dependent torque and/or a mismatch
+    # (docs/sweeps.md#things-that-go-wrong, item 7)
     assert c["model"]["mass_scale"] != 1.0
     d = c["disturbance"]
     assert np.any(np.asarray(d["d0"])[0] != np.asarray(d["d0"])[1])

@@ -1,5 +1,6 @@
-"""Robot models: properties P1-P2 of THEORY §2, the chain against the Pelican closed form
-(THEORY §9), energy conservation of the gravity-compensated plant, scaling and the registry."""
+"""Robot models: properties P1-P2 (docs/equations.md, "Robot model (1)-(3)"), the chain against the
+Pelican closed form (docs/equations.md, "Benchmark plant"), energy conservation of the
+gravity-compensated plant, scaling and the registry."""
 import functools
 
 import jax
@@ -115,7 +116,8 @@ def test_pelican_closed_form_terms_equal_default_christoffel_construction():
 
 
 def test_pelican_chain_equals_closed_form():
-    # The DH chain with Table 5.1 data reproduces the Pelican's M, C(q, x), g (THEORY §9).
+    # The DH chain with Table 5.1 data reproduces the Pelican's M, C(q, x), g
+    # (docs/equations.md#benchmark-plant-the-pelican-arm).
     chain, closed = pelican_chain(dtype=jnp.float64), Pelican.default(dtype=jnp.float64)
     q, x = _samples(2, 6), _samples(2, 7)
 

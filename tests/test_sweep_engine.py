@@ -1,6 +1,7 @@
-"""The sweep engine end to end (RELIABILITY §4 B7, B12, C1-C4, C9, C14, E1, E2 and the CLI exit
-codes of §3), on a tiny sweep (tests/data/sweep_tiny.yaml: 3 x 3 (mu1, mu2) gain sets x 4 ICs,
-T = 1 s, dt = 2 ms, fixed substeps).
+"""The sweep engine end to end (tests B7, B12, C1-C4, C9, C14, E1, E2 of docs/reliability.md, "Test
+catalogue", and the CLI exit codes of docs/reliability.md#exit-codes), on a tiny sweep
+(tests/data/sweep_tiny.yaml: 3 x 3 (mu1, mu2) gain sets x 4 ICs, T = 1 s, dt = 2 ms, fixed
+substeps).
 
 Cost control (CI: 2 cores, this file <= 4 min): few distinct compiled chunk programs.
 - In-process runs use one device (jax is imported by conftest before any XLA_FLAGS) and chunk
@@ -302,7 +303,8 @@ def test_b7_chunk_equals_loop_of_single_runs(ref, loop_runs):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "RELIABILITY B7 bitwise (vmap(sim)(batch) == [sim(x) for x in batch]) fails on CPU: an "
+    "B7 (docs/reliability.md) bitwise (vmap(sim)(batch) == [sim(x) for x in batch]) fails on "
+    "CPU: an "
     "unbatched jit(element) is fused differently from the vectorised program, and XLA:CPU always "
     "lets LLVM contract a*b + c into FMAs inside a fusion, so the two round differently "
     "(identical after 1 RK4 step, ~1 ulp apart after 5, <= 2e-10 rel after 500 on chaotic "
@@ -466,10 +468,10 @@ def last_line(text: str) -> str:
 
 
 def test_multihost_two_processes_bitwise(devices, tmp_path):
-    """Issue 4 multi-host: two jax.distributed processes (one CPU device each, coordinator on
-    localhost) on one output folder split the chunks by index, process 0 waits for the other's
-    chunks and assembles results.nc once; every result equals the 1-process run bitwise and
-    each chunk was written exactly once."""
+    """Multi-host (docs/reliability.md#multi-host-sweeps): two jax.distributed processes (one CPU
+    device each, coordinator on localhost) on one output folder split the chunks by index, process 0
+    waits for the other's chunks and assembles results.nc once; every result equals the 1-process
+    run bitwise and each chunk was written exactly once."""
     out = tmp_path / "out"
     port = _free_port()
     codes, outs = run_job([mh_cmd(out, i, port) for i in (0, 1)], tmp_path)
@@ -672,7 +674,7 @@ def test_b12_containment_of_injected_faults():
     dirty, clean = run(vals), run(clean_vals)
     is_fault = np.zeros(n, bool)
     is_fault[fault_pos] = True
-    # (ii) each injected row gets its code (RELIABILITY §0 item 3 / §3 rule v2)
+    # (ii) each injected row gets its code (docs/status.md, "Finer-step confirmation: rule v2")
     got = [(k, Status(int(dirty["status"][p])).name) for p, (k, _) in zip(fault_pos, faults)]
     want = [(k, st.name) for k, st in faults]
     assert got == want, got

@@ -1,4 +1,5 @@
-"""jaxsync._trig.sincos against numpy's libm (the sweep kernel's sin/cos, issue 4)."""
+"""jaxsync._trig.sincos against numpy's libm (the sweep kernel's sin/cos,
+docs/sweeps.md, "Why the kernel is written the way it is")."""
 import jax
 import jax.numpy as jnp
 import numpy as np

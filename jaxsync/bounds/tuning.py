@@ -62,8 +62,8 @@ def mu2_star(constants, K_d, mu1, K=None, eta0=DEFAULT_ETA0, variant="printed") 
 
 
 def pd_term(constants, mu1, eta0=DEFAULT_ETA0, variant="printed") -> np.ndarray:
-    """PD term of (25) per robot, (p,) [1/s^2]: printed for ``"printed"``, corrected (docs/bounds.md;
-    §5.1) otherwise."""
+    """PD term of (25) per robot, (p,) [1/s^2]: printed for ``"printed"``, corrected
+    (docs/bounds.md, "The PD term of (25)") otherwise."""
     check_variant(variant)
     return pd_formula(as_numpy_constants(constants), mu1, eta0, variant)
 

@@ -9,8 +9,8 @@ The Coriolis matrix is stored through its Christoffel symbols so that
 
     C(q, x)[k, j] = sum_l Gamma[k, j, l] x_l,      Gamma[k, j, l] = Gamma[k, l, j],
 
-which gives the properties P2 of THEORY §2: Mdot = C + C^T (so Mdot - 2C is skew) and
-C(q, x) y = C(q, y) x.
+which gives the properties P2 of docs/equations.md, "Robot model (1)-(3)": Mdot = C + C^T (so
+Mdot - 2C is skew) and C(q, x) y = C(q, y) x.
 """
 from __future__ import annotations
 
@@ -44,7 +44,8 @@ def coriolis_matrix(terms: RobotTerms, x):
 
 
 def christoffel_from_mass(mass_matrix_fn, q):
-    """Christoffel symbols of the first kind from ``jacfwd`` of M (THEORY §2, P2).
+    """Christoffel symbols of the first kind from ``jacfwd`` of M (P2, docs/equations.md,
+    "Robot model (1)-(3)").
 
     dM[k, j, l] = d m_kj / d q_l.  Gamma_{ljk} = 1/2 (dm_kj/dq_l + dm_kl/dq_j - dm_lj/dq_k)
     arranged as Gamma[k, j, l] so that C[k, j] = sum_l Gamma[k, j, l] x_l.

@@ -3,8 +3,9 @@
 The paper's experiments use two Cartesian "transposer" robots by Philips CFT with four actuated
 joints {q1, q2, q4, q5} driven by DC brushless servomotors. Their dynamic model -- M(q), C, g and
 friction, with numbers -- is NOT public: neither the paper nor any accessible source gives it
-(THEORY §0, pitfall 20). Nothing in this module comes from the paper or from Philips CFT. It is a
-plausible 4-joint plant chosen by jaxsync so that studies can run on a 4-DOF robot with gravity,
+(docs/equations.md, "Sources and missing data"; docs/sweeps.md, "Things that go wrong",
+item 20). Nothing in this module comes from the paper or from Philips CFT. It is a plausible
+4-joint plant chosen by jaxsync so that studies can run on a 4-DOF robot with gravity,
 configuration-dependent inertia and friction of the paper's form (3). Results obtained with it
 must not be presented as reproducing the CFT experiment.
 
@@ -58,7 +59,8 @@ CFT_STANDIN_PARAMS = dict(d1=0.30, a2=0.30, a3=0.25, a4=0.20,
 
 #: Illustrative friction (3) per joint, ASSUMED by jaxsync (the CFT friction is not public):
 #: viscous B_v [N m s/rad] and Coulomb level B_f1 [N m] of geared servo drives, a Stribeck dip
-#: B_f2 = -20 % of B_f1 (B_f2 < 0 with w1 >> w2, THEORY §2), slopes w1, w2 [s/rad].
+#: B_f2 = -20 % of B_f1 (B_f2 < 0 with w1 >> w2, docs/equations.md#robot-model-1-3), slopes
+#: w1, w2 [s/rad].
 #: w1 = 20 s/rad smooths the Coulomb step over about 0.05 rad/s while keeping the friction
 #: Lipschitz constant (about 42 N m s/rad on joint 1) far from the RK4 step bound at dt = 1 ms.
 CFT_STANDIN_FRICTION = dict(B_v=(1.0, 1.0, 0.6, 0.3),

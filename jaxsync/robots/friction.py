@@ -1,4 +1,5 @@
-"""Friction model (3), written with tanh (THEORY §2, pitfall 14).
+"""Friction model (3), written with tanh (docs/equations.md, "Robot model (1)-(3)";
+docs/sweeps.md, "Things that go wrong", item 14).
 
 The printed form 1 - 2/(1 + exp(2 w v)) equals tanh(w v) but overflows for large w v.
 """
@@ -24,6 +25,7 @@ def no_friction(n: int, dtype=None) -> Friction:
 
 
 def friction_lipschitz(fr: Friction):
-    """Per-joint Lipschitz constant of f: B_v + |B_f1| w1 + |B_f2| w2 [N m s/rad] (THEORY §4.4),
-    used for the stiffness (time-scale) estimate."""
+    """Per-joint Lipschitz constant of f: B_v + |B_f1| w1 + |B_f2| w2 [N m s/rad] (the sharper
+    form of (49), docs/bounds.md, "Gaps in the proof sketch", item 5), used for the stiffness
+    (time-scale) estimate (docs/status.md, "Step size and the accuracy regime")."""
     return fr.B_v + jnp.abs(fr.B_f1) * jnp.abs(fr.w1) + jnp.abs(fr.B_f2) * jnp.abs(fr.w2)

@@ -1,7 +1,9 @@
-"""Pelican 2-DOF direct-drive arm in a vertical plane, closed form (THEORY §9).
+"""Pelican 2-DOF direct-drive arm in a vertical plane, closed form
+(docs/equations.md, "Benchmark plant: the Pelican arm").
 
 Kelly, Santibanez & Loria, *Control of Robot Manipulators in Joint Space*, Springer 2005,
-ch. 5, Table 5.1. q is measured from the DOWNWARD vertical (pitfall 19).
+ch. 5, Table 5.1. q is measured from the DOWNWARD vertical (docs/sweeps.md, "Things that go wrong",
+item 19).
 """
 from __future__ import annotations
 
@@ -42,7 +44,8 @@ class Pelican(RobotModel):
         return cls(**{k: jnp.asarray(v, dtype=dtype) for k, v in PELICAN_TABLE_5_1.items()})
 
     def theta(self):
-        """Base parameters theta_1..theta_5 (THEORY §9) [kg m^2] x3, [N m] x2."""
+        """Base parameters theta_1..theta_5 [kg m^2] x3, [N m] x2
+        (docs/equations.md#benchmark-plant-the-pelican-arm)."""
         th1 = self.m1 * self.lc1**2 + self.m2 * (self.l1**2 + self.lc2**2) + self.I1 + self.I2
         th2 = self.m2 * self.l1 * self.lc2
         th3 = self.m2 * self.lc2**2 + self.I2

@@ -1,4 +1,5 @@
-"""Generic serial chain of n revolute joints from standard DH and link inertial data (THEORY §2).
+"""Generic serial chain of n revolute joints from standard DH and link inertial data
+(docs/equations.md, "Robot model (1)-(3)").
 
 Kinematics use the standard (distal) Denavit-Hartenberg convention: joint k (0-based) rotates
 about the z-axis of frame k, and frame k+1 is reached from frame k by
@@ -90,7 +91,8 @@ class SerialChain(RobotModel):
 
     @classmethod
     def pelican_like(cls, dtype=None, **overrides) -> "SerialChain":
-        """The Pelican arm (THEORY §9) as a 2-link chain; see :func:`pelican_chain`."""
+        """The Pelican arm (docs/conventions.md#robot-families) as a 2-link chain; see
+        :func:`pelican_chain`."""
         return pelican_chain(dtype=dtype, **overrides)
 
     # -- kinematics ------------------------------------------------------------------------------
@@ -150,7 +152,8 @@ class SerialChain(RobotModel):
 
 
 def pelican_chain(dtype=None, **overrides) -> SerialChain:
-    """The Pelican arm (Kelly, Santibanez & Loria 2005, Table 5.1; THEORY §9) as a 2-link chain.
+    """The Pelican arm (Kelly, Santibanez & Loria 2005, Table 5.1;
+    docs/conventions.md#robot-families) as a 2-link chain.
 
     Frame convention, chosen so that M, C and g equal :class:`~jaxsync.robots.Pelican` to
     round-off: base frame with **x pointing down** (along gravity), y horizontal in the plane of

@@ -1,4 +1,5 @@
-"""Empirical critical radius per direction (THEORY §8 steps 5 and 6): geometric bisection.
+"""Empirical critical radius per direction: geometric bisection (docs/sweeps.md, "Critical
+radius"; steps 5 and 6 of docs/sweeps.md, "An honest procedure for empirical regions").
 
 For every gain point a and initial-condition direction d (the sweep's ``initial.count``
 directions, drawn exactly like the grid engine's: ``fold_in(root_key, d)``, so direction d here
@@ -25,11 +26,13 @@ Classification of one run (status after rule v2, ``jaxsync.metrics.Status``):
   DIVERGED, BOUNDED                           -> failing radius (decided);
   UNDECIDED, INTEGRATOR_UNSTABLE, UNDER_RESOLVED, SINGULAR_*, NONFINITE_INPUT
                                               -> *uncertain*: treated as FAILING (so r_c is
-     never over-estimated by a run we could not decide: conservative, like THEORY §8 (3) "never
-     count it as converged"), and the element is FLAGGED (bit :data:`BISECT_UNCERTAIN` of
+     never over-estimated by a run we could not decide: conservative, like step 3 of
+     docs/sweeps.md, "An honest procedure for empirical regions": "never count an undecided run
+     as converged"), and the element is FLAGGED (bit :data:`BISECT_UNCERTAIN` of
      ``bisect_status``; ``n_uncertain`` counts such runs). A flagged r_c is a lower estimate of
-     the decided one (e.g. THEORY §8's demo: a peaking run that a longer horizon shows to be
-     convergent). ``status_at_hi`` says what the smallest failing radius actually was.
+     the decided one (e.g. the demo in docs/sweeps.md#an-honest-procedure-for-empirical-regions: a
+     peaking run that a longer horizon shows to be convergent). ``status_at_hi`` says what the
+     smallest failing radius actually was.
 
 radius.nc (xarray, netCDF3 via scipy):
   dims    one per swept axis (grid; short names, as results.nc) or ``point`` (zip); ``direction``;
@@ -539,11 +542,12 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
     g = cfg.base.gains
     prov = provenance(S.sweep_fingerprint(cfg), argv, ic_spec.seed, cfg.base.simulation.precision)
     attrs = dict(
-        title="empirical critical radius per direction (THEORY §8 steps 5-6; not certified)",
+        title=("empirical critical radius per direction (steps 5-6 of "
+               "docs/sweeps.md#an-honest-procedure-for-empirical-regions; not certified)"),
         note=("r_c from geometric bisection per direction; uncertain runs (UNDECIDED, "
               "INTEGRATOR_UNSTABLE, UNDER_RESOLVED, bad input) count as failing and are "
               "flagged (bisect_status + 16); without torque/velocity saturation large radii are "
-              "physically meaningless (THEORY §8 lesson 2)"),
+              "physically meaningless (docs/sweeps.md#things-that-go-wrong, item 22)"),
         rtol=float(rtol), r_min=float(r_min), r_max=float(r_max), max_iter=int(max_iter),
         grow=2.0, r_bracket=json.dumps([lo0, hi0]), family=ic_spec.family,
         ic_family=ic_spec.family, n_directions=nD, seed=int(ic_spec.seed),

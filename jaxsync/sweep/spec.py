@@ -15,7 +15,7 @@ A sweep file (YAML, read by the same strict loader and schema-driven validator a
       # or {list: [1, 2, 5]}
     combine: grid                        # grid (cartesian) | zip (all axes the same length)
     initial:
-      family: full                       # full | realistic (THEORY §8 step 2)
+      family: full                       # full | realistic (docs/sweeps.md, IC families)
       radii: [0.1, 0.5, 1.0]             # error-space radii
       count: 8                           # directions per radius
       seed: 0
@@ -37,19 +37,22 @@ Semantics
   a K_p/K_d sweep sets **all robots alike**, replacing a per-robot base list), ``gains.mu1``,
   ``gains.mu2``, ``gains.coupling``, and ``gains.scale``: a joint factor s multiplying K_d,
   mu1 and mu2 together (effective K_d = s K_d, mu1 = s mu1, mu2 = s mu2, with K_d, mu1, mu2
-  from the base or from their own axes). It is the semi-global scaling study of THEORY §5.3
-  GAP 3 / §8 step 6: Theorem 3 predicts a growing region only when all three grow.
+  from the base or from their own axes). It is the semi-global scaling study (gap 3 of
+  docs/bounds.md, "Gaps in the proof sketch"; step 6 of docs/sweeps.md, "An honest procedure
+  for empirical regions"): Theorem 3 predicts a growing region only when all three grow.
   Values are checked like the base field (gains > 0, coupling >= 0, scale > 0, finite).
 - Axes: each a one-key mapping ``{geomspace|linspace|list: ...}``; ranges ascend (start <=
   stop; a geomspace needs start > 0), ``num >= 1``; an empty axis is "axis gains.mu2 has 0
-  points" (RELIABILITY A8). Values must be distinct. At most :data:`MAX_AXIS_POINTS` per axis
-  (checked from the integers, before anything is allocated). No axes = one gain set (the base).
+  points" (test A8 of docs/reliability.md). Values must be distinct. At most
+  :data:`MAX_AXIS_POINTS` per axis (checked from the integers, before anything is allocated).
+  No axes = one gain set (the base).
 - Index space (see ``jaxsync.sweep``): gain index a (lexicographic over the axes, first axis
   outermost; zip: the same index into every axis), initial-condition index
   c = r_idx * count + d_idx, global index g = a * n_ic + c.
 - Initial conditions: ``sample_ic`` draws the direction of IC c = r_idx * count + d_idx from
-  ``fold_in(root_key, d_idx)``, so an IC does not depend on chunking or devices (RELIABILITY
-  E3), every gain set sees the same ICs, and every radius the same directions.
+  ``fold_in(root_key, d_idx)``, so an IC does not depend on chunking or devices (test E3
+  of docs/reliability.md, "Test catalogue"), every gain set sees the same ICs, and every
+  radius the same directions.
 
 CLI overrides (``load_sweep_config(path, overrides)``) use the config module's strict rules:
 ``initial.count=4``, ``combine=zip``, ``axes.gains.mu1.geomspace=[10,100,4]`` (replaces that
@@ -120,7 +123,8 @@ _SCALE_META = dict(kind="float", check="positive", max=1e100,
 
 @dataclass(frozen=True)
 class ICScale:
-    """Nominal unit of each error block (THEORY §8 step 2: 1 rad, 1 rad/s)."""
+    """Nominal unit of each error block: 1 rad, 1 rad/s
+    (docs/sweeps.md#initial-condition-families)."""
 
     e: float = setting(1.0, "float", "nominal unit of e = q - q_d [rad]", check="positive")
     e_dot: float = setting(1.0, "float", "nominal unit of e_dot [rad/s]", check="positive")
@@ -566,7 +570,7 @@ def sweep_fingerprint(cfg: SweepConfig) -> str:
 
 def dump_sweep_yaml(cfg: SweepConfig) -> str:
     """A self-contained resolved sweep file (inline resolved base, no ``set:``) that loads back
-    to the same fingerprint (RELIABILITY C12)."""
+    to the same fingerprint (docs/reliability.md, "Config change"; test C12)."""
     d = {
         "name": cfg.name,
         "description": cfg.description,
@@ -657,9 +661,10 @@ def sample_ic(spec: InitialSpec, root_key, c, p: int, n: int, dtype, q_dot_d0=No
     same however the indices are chunked, and the same direction at every radius.
     - full: a direction uniform on the unit sphere of R^{4pn} (a normalised Gaussian), each
       block times its nominal scale, times the radius (so ||xi / scale|| = radius).
-    - realistic (THEORY §8 (a): q_hat(0) = q(0), v_hat(0) = 0): (e, e_dot) uniform on the unit
-      sphere of R^{2pn}, times scale and radius; q_tilde = 0 and z = q_dot(0) = q_dot_d(0) +
-      e_dot (pass ``q_dot_d0``; default 0). The radius is that of the (e, e_dot) part.
+    - realistic (q_hat(0) = q(0), v_hat(0) = 0; docs/sweeps.md#initial-condition-families):
+      (e, e_dot) uniform on the unit sphere of R^{2pn}, times scale and radius; q_tilde = 0 and z =
+      q_dot(0) = q_dot_d(0) + e_dot (pass ``q_dot_d0``; default 0). The radius is that of the (e,
+      e_dot) part.
       :func:`state_from_xi` sets q_hat = q, v_hat = 0 for this family whatever xi's last blocks.
     Pure JAX: jit/vmap over c (``spec``, p, n, dtype are static).
     """
@@ -669,7 +674,8 @@ def sample_ic(spec: InitialSpec, root_key, c, p: int, n: int, dtype, q_dot_d0=No
     r_idx, d_idx = ic_radius_direction(spec, c)
     radius = jnp.asarray(spec.radii, dtype)[r_idx]
     # Keyed by the DIRECTION index: every radius reuses the same directions, so the grid
-    # gives the converged fraction per direction and radius (THEORY §8 step 5, critical radii).
+    # gives the converged fraction per direction and radius (critical radii: step 5 of
+    # docs/sweeps.md, "An honest procedure for empirical regions").
     key = jax.random.fold_in(root_key, d_idx)
     sc = spec.scale
     if spec.family == "full":
@@ -708,7 +714,7 @@ def state_from_xi(trajectory, xi, family: str):
     return State(q=q, q_dot=q_dot, q_hat=q - xi[2], v_hat=q_dot - xi[3])
 
 
-# --- size guard (RELIABILITY A9) ----------------------------------------------------------
+# --- size guard (docs/sweeps.md#axes; test A9 of docs/reliability.md) ---------------------
 
 def _n_steps(cfg: SweepConfig) -> int:
     return int(round(cfg.base.simulation.T / cfg.base.simulation.dt))
