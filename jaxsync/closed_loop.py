@@ -113,30 +113,33 @@ def plant_acceleration(ops, c: Context, plant_T, q_dot, tau_applied, d, plant_fr
 
 def estimated_state(ops, t, Y, c: Context):
     """Estimated-state closed loop (14)-(16), (19), (47) and plant (2), in the stage order of
-    docs/equations.md. Returns (dY, aux), aux = dict(tau=(p, n) applied torque, x=(p, n)
-    d/dt v_hat, M_ok=() every plant inertia matrix numerically SPD); tau and x untiled."""
+    docs/equations.md, "One field evaluation, stage by stage" (numbered as there). Returns (dY,
+    aux), aux = dict(tau=(p, n) applied torque, x=(p, n) d/dt v_hat, M_ok=() every plant inertia
+    matrix numerically SPD); tau and x untiled."""
     v = ContextView(ops, c)
     q, q_dot, q_hat, v_hat = ops.state_in(Y)
     t_ = ops.scalar(t)
+    # 1. q_d and its derivatives at t; plant and model terms at the measured q.
     q_d, q_dot_d, q_ddot_d = ops.desired(c.trajectory, t)
     plant_T, model_T = _terms_pair(ops, c, q)
-    # 1. observer error from the MEASURED position (17); position-level errors use q, not q_hat.
+    # 2. observer error from the MEASURED position (17); position-level errors use q, not q_hat.
     q_tilde = q - q_hat
-    # 2. synchronisation error s (5), (9).
+    # 3. synchronisation error s (5), (9).
     s = sync_error(ops, v, q, q_d)
-    # 3. estimated references (15), (16).
+    # 4. estimated references (15), (16).
     q_dot_r, s_dot = estimated_references(ops, v, q_dot_d, v_hat)
-    # 4-5. the algebraic loop of (14)+(19): M_c x = y, x = d/dt v_hat (Lemma 2).
+    # 5-6. the algebraic loop of (14)+(19): M_c x = y, x = d/dt v_hat (Lemma 2).
     x = ops.coupled_solve(v, lemma2_rhs(ops, v, model_T, q_ddot_d, q_tilde, s, s_dot, v_hat))
-    # 6-7. reference acceleration (16) and torque (14), friction compensation (47).
+    # 7-8. reference acceleration (16) and torque (14), friction compensation (47).
     tau = estimated_torque(ops, v, model_T, q_ddot_d, x, v_hat, q_dot_r, s_dot, s)
     f_hat = ops.friction(v.model_fr, v_hat, c.model_frictionless)
     tau_f = tau if f_hat is None else tau + v.fc * f_hat
-    # 8. observer (19); its d/dt v_hat is x, i.e. it is driven by the frictionless tau.
+    # 9. observer (19); its d/dt v_hat is x, i.e. it is driven by the frictionless tau.
     dq_hat = observer_position_rate(v, v_hat, q_tilde)
-    # 9. plant (2) under the applied torque and the disturbance.
+    # 10. plant (2) under the applied torque and the disturbance.
     d = disturbance_torque(ops, v.dist, t_)
     q_ddot = plant_acceleration(ops, c, plant_T, q_dot, tau_f, d, v.plant_fr)
+    # 11. check: every plant inertia matrix numerically SPD (else SINGULAR_INERTIA).
     aux = dict(tau=ops.untile(tau_f), x=ops.untile(x), M_ok=ops.inertia_ok(plant_T))
     return ops.state_out(q_dot, q_ddot, dq_hat, x), aux
 

@@ -1,7 +1,7 @@
 """References and torques of the controllers, written once for both backends (jaxsync/backend.py).
 
 Everything acts on one team: (p, n) values of the backend ``ops``, per-robot terms from
-``ops.terms``; ``v`` is the run's context as backend values (closed_loop._View: K_p, K_d per
+``ops.terms``; ``v`` is the run's context as backend values (closed_loop.ContextView: K_p, K_d per
 robot as (p, 1), coupling gains, mu1, mu2). Position-level quantities use the MEASURED q;
 velocity-level ones use the estimates v_hat in the observer-based law (docs/equations.md).
 """
