@@ -1,9 +1,9 @@
 """Benchmark: one closed loop (two Pelicans, observer-based, friction-free plant, 5 s at 1 ms).
 
-Side by side in one run: jaxsync (jit; compile time reported apart from run time), an
-independent NumPy RK4 of the same equations (benchmarks/numpy_reference.py) and scipy's
-solve_ivp (RK45, rtol 1e-8, atol 1e-10, the tolerances of THEORY §8) on the NumPy vector field.
-Prints a table and writes benchmarks/results/closed_loop.json.
+Side by side in one run: jaxsync (jit; compile time reported apart from run time), an independent
+NumPy RK4 of the same equations (benchmarks/numpy_reference.py) and scipy's solve_ivp (RK45, rtol
+1e-8, atol 1e-10: step 1 of docs/sweeps.md#an-honest-procedure-for-empirical-regions) on the NumPy
+vector field. Prints a table and writes benchmarks/results/closed_loop.json.
 
     python benchmarks/closed_loop.py [--repeats 5]
 """
@@ -57,17 +57,17 @@ def main():
     q0 = q_d0 + e0
     y0 = State(q=jnp.asarray(q0), q_dot=z, q_hat=jnp.asarray(q0), v_hat=-jnp.asarray(z0))
     thr = Thresholds(1e-3, 1e-3, 1.0, 1e10)
-    kw = dict(controller="observer", n_steps=n_steps, substeps=1, record_every=0)
+    kw = dict(controller="observer", n_steps=n_steps, record_every=0)
 
     rows = []
     # jaxsync: compile apart (ahead-of-time lower+compile), then the compiled call.
     t0 = time.perf_counter()
-    compiled = simulate_jit.lower(prob, g, y0, dt, thr, **kw).compile()
+    compiled = simulate_jit.lower(prob, g, y0, dt, thr, substeps=1, **kw).compile()
     t_compile = time.perf_counter() - t0
     times = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        m, _ = compiled(prob, g, y0, dt, thr)
+        m, _ = compiled(prob, g, y0, dt, thr, substeps=1)
         jax.block_until_ready(m)
         times.append(time.perf_counter() - t0)
     t_jax = float(np.median(times))
