@@ -512,6 +512,8 @@ def _main(argv) -> int:
             args.overrides = list(args.overrides) + extra
         # run/bounds/plot have no chunk boundary to stop at: a signal stops them at once.
         signals.set_graceful(args.command in ("sweep", "radius"))
+        if argv is None:   # a process of its own: a forced stop prints its line and exits there
+            signals.on_force(lambda signum: _interrupted(args, signum))
         _early_signal_check()
         from .config import ConfigError
         try:

@@ -197,7 +197,7 @@ def test_a7_flat_list_follows_family_dof(tmp_path):
 
 def test_a7_broadcast_rules(tmp_path):
     cfg = load_run_config(_write(tmp_path, "robots:\n  count: 3\n"
-                                 "initial:\n  e0: 0.5\n  e_dot0: [1, 2]\n  q_tilde0: [1, 2, 3]\n"
+                                 "initial:\n  e0: 0.5\n  e_dot0: [1, 2]\n  observer: explicit\n  q_tilde0: [1, 2, 3]\n"
                                  "  z0: [[1, 2], [3, 4], [5, 6]]\n"
                                  "gains:\n  K_p: 7\n  K_d: [1, 2, 3]\n"
                                  "coupling:\n  topology: explicit\n"

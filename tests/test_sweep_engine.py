@@ -58,7 +58,6 @@ import pytest
 from jaxsync.build import build
 from jaxsync.cli import main
 from jaxsync.codes import RESULT_FIELDS, Status
-from jaxsync.coupling import topology_pattern
 from jaxsync.sweep import engine as E
 from jaxsync.sweep import spec as S
 from jaxsync.sweep.engine import compute_chunk, element_gains, make_chunk_program
@@ -190,14 +189,10 @@ def chunk_events(out):
 def engine_inputs(cfg):
     """What run_sweep builds before make_chunk_program (same closure -> same executable)."""
     built = build(cfg.base)
-    cc = cfg.base.coupling
-    A = topology_pattern(cc.topology, built.p, cc.master, cc.matrix)
-    A = A[..., None] if A.ndim == 2 else A
-    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
     paths = tuple(a.path for a in cfg.axes)
     key = S.ic_root_key(cfg.initial)
-    return SimpleNamespace(built=built, pattern=pattern, paths=paths, key=key,
-                           rho_fric=E._friction_rate(built))
+    return SimpleNamespace(built=built, pattern=built.pattern, paths=paths, key=key,
+                           rho_fric=built.rho_fric)
 
 
 # ------------------------------------------------------------------------------ fixtures

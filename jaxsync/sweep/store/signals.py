@@ -15,6 +15,7 @@ as "Exception ignored" and swallowed, and the run goes on.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 from typing import Optional
@@ -51,6 +52,7 @@ class _State:
         self.active = False                   # a GracefulInterrupt is checking the flag
         self.previous: dict = {}              # handlers before install()
         self.installed = False
+        self.on_force = None                  # the CLI's one-line report of a forced stop
 
 
 _STATE = _State()
@@ -68,6 +70,17 @@ def _handler(signum, frame):
                             "stop at once)", signal.Signals(signum).name)
             return
     if st.force_on_second or (first and not st.graceful):
+        if st.on_force is not None and threading.current_thread() is threading.main_thread():
+            # A process run by the CLI stops here and now, with its one line: an exception
+            # raised from a handler lands wherever the interpreter is, and inside a weakref or
+            # garbage-collection callback it is printed as "Exception ignored" (a traceback)
+            # and swallowed. Nothing is lost by exiting at once: chunk and result files are
+            # written atomically, a stale temp file is removed at the next open, the lock is an
+            # flock the kernel releases.
+            try:
+                st.on_force(signum)
+            finally:
+                os._exit(128 + signum)
         if signum == signal.SIGINT:
             raise InterruptedBySignal(signum)
         raise TerminatedBySignal(signum)
@@ -88,8 +101,16 @@ def install(signals=SIGNALS) -> bool:
     return True
 
 
+def on_force(report) -> None:
+    """``report(signum)`` prints the process's one line when a signal stops it at once; the
+    process then exits 128 + signum from the handler (see _handler). None: raise instead
+    (InterruptedBySignal / TerminatedBySignal), for callers that handle it themselves."""
+    _STATE.on_force = report
+
+
 def uninstall() -> None:
     """Restore the handlers that :func:`install` replaced."""
+    _STATE.on_force = None
     prev, _STATE.previous = _STATE.previous, {}
     for s, h in prev.items():
         signal.signal(s, h if h is not None else signal.SIG_DFL)
@@ -98,7 +119,7 @@ def uninstall() -> None:
 
 def settle() -> None:
     """From now on a signal is only recorded (the command's outcome is decided and reported)."""
-    _STATE.graceful, _STATE.force_on_second = True, False
+    _STATE.graceful, _STATE.force_on_second, _STATE.on_force = True, False, None
 
 
 def ignore(signals=SIGNALS) -> None:
