@@ -15,11 +15,12 @@ import math
 import os
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 
 __all__ = ["CACHE_ENV", "DEVICES_ENV", "default_cache_dir", "default_cpu_devices", "setup_jax",
-           "fsync_dir", "atomic_write", "json_float", "json_safe"]
+           "fsync_dir", "current_umask", "atomic_write", "json_float", "json_safe"]
 
 #: Environment variable naming the persistent compilation cache folder.
 CACHE_ENV = "JAXSYNC_CACHE_DIR"
@@ -71,19 +72,47 @@ def fsync_dir(path) -> None:
         os.close(fd)
 
 
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process umask, read without changing it where the system allows (Linux: the
+    ``Umask:`` line of /proc/self/status, kernel 4.7 and later). Elsewhere ``os.umask`` is set
+    and restored at once, under a lock so jaxsync's own threads never see the interim value."""
+    try:
+        with open("/proc/self/status", "rb") as fh:
+            for line in fh:
+                if line.startswith(b"Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o077)
+        os.umask(mask)
+    return mask
+
+
 def atomic_write(path, data) -> None:
     """Write ``data`` to ``path`` so that ``path`` is either its old content or the whole new
     one, also after a crash: a temp file in the same folder (named ``.<name>.<random>.tmp``),
     flush, fsync, ``os.replace``, fsync the folder. ``data`` is bytes, a str (written as
     UTF-8), or a callable ``write(fh)`` that writes to the open binary file. On an error the
     temp file is removed and the error re-raised; an existing ``path`` is then untouched. The
-    folder must exist."""
+    folder must exist.
+
+    The file gets the mode a plain ``open(path, "w")`` would give it, 0666 masked by the
+    process umask (0644 under umask 022; docs/reliability.md): ``tempfile.mkstemp`` creates
+    0600, so the temp file is chmod-ed before the rename."""
     path = Path(path)
     if isinstance(data, str):
         data = data.encode("utf-8")
     tmp = None
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            os.fchmod(fd, 0o666 & ~current_umask())
+        except (OSError, AttributeError):   # no fchmod (Windows) or a filesystem without modes
+            pass
         with os.fdopen(fd, "wb") as fh:
             if callable(data):
                 data(fh)
