@@ -176,7 +176,8 @@ def cmd_run(args) -> int:
     _probe_writable(out)
     setup_jax()
     from .runner import run_to_folder
-    s = run_to_folder(cfg, out, dump_yaml(cfg), figure=not args.no_figure)
+    written = []
+    s = run_to_folder(cfg, out, dump_yaml(cfg), figure=not args.no_figure, written=written)
     integ = s["integration"]
     print(f"{cfg.name}: {s['verdict']}  (status {s['status']})")
     for k, v in s["errors"].items():
@@ -186,7 +187,7 @@ def cmd_run(args) -> int:
     print(f"  RK4: dt {integ['dt']:g} s x {integ['substeps']} substeps, h*rho = "
           f"{_num(integ['h_rho'], '.3g')}"
           + ("" if integ["step_ok"] else f"  WARNING: {integ['warning']}"))
-    print(f"  wrote {out}/ (resolved_config.yaml, trajectory.npz, summary.json, figure.png/pdf)")
+    print(f"  wrote {out}/ ({', '.join(written)})")
     return EXIT_OK
 
 

@@ -127,7 +127,13 @@ def run_built(b: Built):
     return m, tr, confirmation
 
 
-def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = True) -> dict:
+def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = True,
+                  written: list | None = None) -> dict:
+    """Simulate ``cfg`` and write resolved_config.yaml, trajectory.npz, summary.json and (with
+    ``figure``) figure.png/pdf into ``out``. Returns the summary; the names of the files
+    written, in order, are appended to ``written`` when a list is given (what the CLI
+    reports)."""
+    written = [] if written is None else written
     b = build(cfg)
     needed = b.substeps
     if b.substeps_auto and b.substeps > MAX_CONFIRM_SUBSTEPS:
@@ -141,12 +147,16 @@ def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = 
     summary["name"] = cfg.name
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "resolved_config.yaml", resolved_yaml.encode())
+    written.append("resolved_config.yaml")
     import io
     buf = io.BytesIO()
     np.savez(buf, **tr, axes=np.array("time, robot, joint"))
     atomic_write(out / "trajectory.npz", buf.getvalue())
+    written.append("trajectory.npz")
     atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
+    written.append("summary.json")
     if figure:
         from .plots import time_plot
         time_plot(tr, out / "figure", title=cfg.name, joint=0)
+        written.extend(["figure.png", "figure.pdf"])
     return summary

@@ -224,7 +224,7 @@ def test_run_no_figure_says_only_what_it_wrote(tmp_path, capsys):
         os.umask(old)
     assert rc == 0
     line = [ln for ln in capsys.readouterr().out.splitlines() if "wrote" in ln]
-    assert len(line) == 1 and "figure" not in line[0]
+    assert len(line) == 1 and "figure." not in line[0].split(str(out), 1)[1]
     files = modes(out)
     assert set(files) == {"resolved_config.yaml", "trajectory.npz", "summary.json"}
     for name in files:
