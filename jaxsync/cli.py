@@ -23,6 +23,13 @@ from pathlib import Path
 from .codes import EXIT_INPUT, EXIT_IO, EXIT_OK, EXIT_SIGINT, HEATMAP_COLORS, THM3_VARIANTS
 from .runtime import default_cpu_devices, setup_jax
 
+#: what ``jaxsync --help`` says the program is.
+DESCRIPTION = ("jaxsync: batch simulation of cooperative robot synchronization with estimated "
+               "state feedback (observer-based controller, Theorem 3 gain bounds). Commands: "
+               "run one configuration, check its gains against Theorem 3 (bounds), sweep gain "
+               "sets x initial conditions into convergence maps (sweep), estimate critical "
+               "radii (radius), redraw figures (plot).")
+
 #: largest --chunk-size (the sweep file's engine.chunk_size has the same bound).
 MAX_CHUNK_SIZE = 2**24
 #: largest --devices: CPU host devices XLA is asked to create (one per core is the default).
@@ -370,15 +377,19 @@ def make_parser():
     devices = _int_opt(1, MAX_DEVICES)
     points = _int_opt(1, 2**62)
     radius = _float_opt(0.0, MAX_RADIUS)
-    ap = _Parser(prog="jaxsync", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="jaxsync", description=DESCRIPTION,
+                 epilog="Run 'jaxsync COMMAND --help' for a command's options. Exit codes: 0 ok, "
+                        "2 bad input, 3 I/O error, 75 output folder locked, 130/143 interrupted "
+                        "(docs/reliability.md).")
     ap.add_argument("--debug", action="store_true", help="show tracebacks for bad input")
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="simulate one configuration and write trajectory, summary, figure")
-    r.add_argument("config")
+    r.add_argument("config", help="run configuration (YAML), e.g. configs/pelican_pair.yaml")
     r.add_argument("overrides", nargs="*", help="a.b=value overrides (validated like the file)")
     r.add_argument("-o", "--out", help="output folder (default runs/<name>)")
     r.add_argument("--overwrite", action="store_true", help="replace a finished run in the folder")
-    r.add_argument("--no-figure", action="store_true")
+    r.add_argument("--no-figure", action="store_true",
+                   help="write no figure.png/pdf (only the config, trajectory and summary)")
     r.set_defaults(func=cmd_run)
     b = sub.add_parser("bounds", help="Theorem 3 constants and gain bounds for a configuration")
     b.add_argument("config")
@@ -417,24 +428,48 @@ def make_parser():
     s.add_argument("--no-plot", action="store_true")
     s.set_defaults(func=cmd_sweep)
     rd = sub.add_parser("radius", help="critical radius per direction by geometric bisection")
-    rd.add_argument("sweep")
-    rd.add_argument("overrides", nargs="*")
+    # Defaults of the bisection: jaxsync/sweep/radius.py (DEFAULT_R_MIN, DEFAULT_R_MAX,
+    # DEFAULT_RTOL, max_iter 30), written out here so --help needs no numpy import; the
+    # procedure: docs/sweeps.md (critical radius).
+    rd.add_argument("sweep", help="sweep file (YAML): gain axes, initial.count directions and "
+                                  "initial.radii (the first bracket)")
+    rd.add_argument("overrides", nargs="*", help="a.b=value overrides of the sweep file")
     rd.add_argument("-o", "--out", help="output folder (default runs/<name>_radius)")
-    rd.add_argument("--r-min", type=radius, default=None)
-    rd.add_argument("--r-max", type=radius, default=None)
-    rd.add_argument("--rtol", type=_float_opt(0.0, 1.0, hi_open=True), default=None)
-    rd.add_argument("--max-iter", type=_int_opt(1, MAX_BISECT_ITER), default=None)
-    rd.add_argument("--chunk-size", type=chunk, default=None)
-    rd.add_argument("--devices", type=devices, default=None)
+    rd.add_argument("--r-min", type=radius, default=None, metavar="R",
+                    help="smallest radius tried [error-space units]; failing there is censored "
+                         "below (r_c reported 0) (default 1e-3)")
+    rd.add_argument("--r-max", type=radius, default=None, metavar="R",
+                    help="search limit [error-space units]; converging there is censored above "
+                         "(r_c reported r_max) (default 64)")
+    rd.add_argument("--rtol", type=_float_opt(0.0, 1.0, hi_open=True), default=None,
+                    metavar="TOL", help="stop when hi/lo - 1 <= TOL (default 0.03)")
+    rd.add_argument("--max-iter", type=_int_opt(1, MAX_BISECT_ITER), default=None,
+                    metavar="N", help="most bisection steps per element (default 30)")
+    rd.add_argument("--chunk-size", type=chunk, default=None,
+                    help="elements per compiled call (default: engine.chunk_size of the sweep "
+                         "file, at most the element count; not result-affecting)")
+    rd.add_argument("--devices", type=devices, default=None,
+                    help="CPU host devices (default: one per core)")
     rd.add_argument("--allow-large", action="store_true",
                     help="run a study above --max-points elements")
     rd.add_argument("--max-points", type=points, default=2_000_000,
-                    help="most elements (gain points x directions) without --allow-large")
-    rd.add_argument("--no-plot", action="store_true")
+                    help="most elements (gain points x directions) without --allow-large "
+                         "(default 2000000)")
+    rd.add_argument("--no-plot", action="store_true",
+                    help="write radius.nc and the table only, no figures")
     rd.set_defaults(func=cmd_radius)
-    pl = sub.add_parser("plot", help="redraw the figures of a finished sweep from results.nc")
-    pl.add_argument("run_dir")
-    pl.add_argument("--color", choices=HEATMAP_COLORS)
+    pl = sub.add_parser("plot", help="redraw the figures of a sweep (results.nc) or a radius "
+                                     "study (radius.nc) from its output folder",
+                        description="Redraw the figures of a sweep folder (results.nc: heatmaps "
+                                    "of two grid axes, a line plot for a 1-D sweep) or of a "
+                                    "radius study folder (radius.nc: the critical-radius map) "
+                                    "into RUN_DIR/figures, without recomputing anything.")
+    pl.add_argument("run_dir", metavar="RUN_DIR",
+                    help="output folder of jaxsync sweep or jaxsync radius")
+    pl.add_argument("--color", choices=HEATMAP_COLORS,
+                    help="the statistic drawn: converged_fraction and median_decay_rate need a "
+                         "sweep's results.nc, critical_radius a radius study's radius.nc "
+                         "(default: every statistic the folder's file has)")
     pl.add_argument("overrides", nargs="*", help=argparse.SUPPRESS)
     pl.set_defaults(func=cmd_plot)
     return ap

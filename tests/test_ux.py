@@ -280,10 +280,15 @@ def test_radius_options_have_help_with_defaults(capsys):
         if name in ("h",):
             continue
         assert len(b.split()) > 2, f"--{name} has no help: {b!r}"
-    for opt, default in (("--r-min", "1e-3"), ("--r-max", "64"), ("--rtol", "0.03"),
-                         ("--max-iter", "30")):
-        blk = " ".join(next(b for b in blocks if opt in b.split()[0:2]).split())
-        assert "default" in blk and default in blk, blk
+    from jaxsync.sweep import radius
+    for opt, default, value in (("--r-min", "1e-3", radius.DEFAULT_R_MIN),
+                                ("--r-max", "64", radius.DEFAULT_R_MAX),
+                                ("--rtol", "0.03", radius.DEFAULT_RTOL),
+                                ("--max-iter", "30", radius._radius_options(None, None, None,
+                                                                            None, None)[3])):
+        blk = " ".join(next(b for b in blocks if b.startswith(opt[1:] + " ")).split())
+        assert f"(default {default})" in blk, blk
+        assert float(default) == value      # the help states the code's default
 
 
 def test_radius_table_flag_legend(monkeypatch):

@@ -97,6 +97,13 @@ DEFAULT_R_MIN = 1e-3
 DEFAULT_R_MAX = 64.0
 DEFAULT_RTOL = 0.03
 _NO_STATUS = 255
+#: printed under the table of :meth:`RadiusResult.table` (the same words: docs/sweeps.md)
+TABLE_LEGEND = ("columns: r_c min = min over directions (the empirical ball estimate); qNN = "
+                "quantiles over directions; >r_max = directions still converging at --r-max "
+                "(censored, r_c >= r_max); <r_min = directions failing already at --r-min "
+                "(censored, r_c reported 0); flag = directions where an uncertain run "
+                "(UNDECIDED, INTEGRATOR_UNSTABLE, UNDER_RESOLVED, bad input) was counted as "
+                "failing: their r_c is a lower estimate")
 
 
 def bisect_status_name(code: int) -> str:
@@ -663,6 +670,7 @@ def run_radius(cfg, out_dir, *, r_min: Optional[float] = None, r_max: Optional[f
                                 max_iter=max_iter, chunk_size=chunk_size, argv=argv,
                                 devices=devices, stream=stream)
     print(res.table(), file=stream, flush=True)
+    print(TABLE_LEGEND, file=stream, flush=True)
     if plot:
         for pth in draw_figures(res, out_dir, cfg):
             print(f"jaxsync radius: figure {pth}", file=stream, flush=True)
