@@ -336,7 +336,12 @@ def provenance(cfg_id: str, argv, seed, precision: str) -> dict:
 # ------------------------------------------------------------------ the whole sweep
 class Progress:
     """Moves when chunks finish: trajectories/s, ETA, running converged fraction. A live line
-    on a terminal, plain log lines otherwise."""
+    on a terminal, plain log lines otherwise.
+
+    The first chunk of a session includes the XLA compile (seconds to minutes): until it is
+    done the meter says "compiling", and rate and ETA are measured from the end of the first
+    chunk on (run time only; docs/sweeps.md), so the first estimate is not inflated by the
+    compile."""
 
     def __init__(self, total: int, done: int, stream=None, every_s: float = 10.0,
                  label: str = ""):
@@ -345,31 +350,53 @@ class Progress:
         self.converged = 0
         self.decided = 0
         self.t0 = time.perf_counter()
+        self.t_ref = None            # end of the first chunk: rate and ETA are measured from it
+        self.done_ref = done
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.every_s, self._last = every_s, 0.0
+        if self.done < self.total:
+            self._show(f"{self.label}{self.done}/{self.total} runs: compiling and running the "
+                       "first chunk...", final=False, force=True)
+
+    def _show(self, msg: str, final: bool, force: bool = False) -> None:
+        if self.tty:
+            width = 24
+            fill = int(width * self.done / self.total) if self.total else width
+            line = "[" + "#" * fill + "." * (width - fill) + "] " + msg
+            # pad to the longest line shown, so a shorter one overwrites it completely
+            self._cols = max(getattr(self, "_cols", 0), len(line))
+            self.stream.write("\r" + line.ljust(self._cols))
+            if final:
+                self.stream.write("\n")
+            self.stream.flush()
+            return
+        el = time.perf_counter() - self.t0
+        if force or final or el - self._last >= self.every_s:
+            self._last = el
+            print("jaxsync sweep: " + msg, file=self.stream, flush=True)
 
     def update(self, rows: int, status: np.ndarray):
         self.done += rows
         self.converged += int(np.sum(status == Status.CONVERGED))
         self.decided += int(np.sum(np.isin(status, (Status.CONVERGED, Status.BOUNDED, Status.DIVERGED))))
-        el = time.perf_counter() - self.t0
-        rate = (self.done - self.done0) / el if el > 0 else float("nan")
-        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+        now = time.perf_counter()
+        first = self.t_ref is None
+        if first:
+            self.t_ref, self.done_ref = now, self.done
+            speed, eta = "compiled; measuring the rate", "ETA after the next chunk"
+        else:
+            el = now - self.t_ref
+            rate = (self.done - self.done_ref) / el if el > 0 else float("nan")
+            left = (self.total - self.done) / rate if rate > 0 else float("nan")
+            speed, eta = f"{rate:8.1f} traj/s", f"ETA {left:6.0f} s"
+        if self.done >= self.total:
+            eta = "done" if not first else "done (one chunk: no rate measured)"
         frac = self.converged / self.decided if self.decided else float("nan")
         msg = (f"{self.label}{self.done}/{self.total} runs "
-               f"({100 * self.done / self.total:5.1f} %)  "
-               f"{rate:8.1f} traj/s  ETA {eta:6.0f} s  converged {frac:5.1%} (this session)")
-        if self.tty:
-            width = 24
-            fill = int(width * self.done / self.total)
-            self.stream.write("\r[" + "#" * fill + "." * (width - fill) + "] " + msg)
-            if self.done >= self.total:
-                self.stream.write("\n")
-            self.stream.flush()
-        elif el - self._last >= self.every_s or self.done >= self.total:
-            self._last = el
-            print("jaxsync sweep: " + msg, file=self.stream, flush=True)
+               f"({100 * self.done / self.total:5.1f} %)  {speed}  {eta}  "
+               f"converged {frac:5.1%} (this session)")
+        self._show(msg, final=self.done >= self.total, force=first)
 
 
 def _choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric):
