@@ -391,7 +391,9 @@ class Progress:
             left = (self.total - self.done) / rate if rate > 0 else float("nan")
             speed, eta = f"{rate:8.1f} traj/s", f"ETA {left:6.0f} s"
         if self.done >= self.total:
-            eta = "done" if not first else "done (one chunk: no rate measured)"
+            eta = "done"
+            if first:
+                speed = "one chunk, no rate measured"
         frac = self.converged / self.decided if self.decided else float("nan")
         msg = (f"{self.label}{self.done}/{self.total} runs "
                f"({100 * self.done / self.total:5.1f} %)  {speed}  {eta}  "
