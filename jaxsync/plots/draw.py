@@ -11,7 +11,7 @@ from .text import axis_label, fmt_value, wrap_parts
 
 __all__ = ["PlotResult", "pyplot", "figure", "save", "colormap", "grid_shape", "GREY", "HATCH",
            "HATCH_LIGHT", "HATCH_PATTERN", "DPI", "panel_figure", "color_norm", "draw_cells",
-           "draw_boundary", "draw_mu1_star", "label_panel", "colorbar", "legend"]
+           "draw_boundary", "draw_censored", "draw_mu1_star", "label_panel", "colorbar", "legend"]
 
 GREY = "0.78"          # "no data" cells (drawn explicitly, never as a NaN colour)
 HATCH = "0.1"          # hatch colour on light cells
@@ -143,6 +143,24 @@ def draw_cells(ax, d, xe, ye, cm, norm):
     return mesh
 
 
+#: markers of censored critical-radius cells: (key in the panel dict, marker)
+CENSOR_MARKERS = (("censored_above", "^"), ("censored_below", "v"))
+
+
+def censor_style(marker) -> dict:
+    return dict(ls="none", marker=marker, ms=7, mfc="white", mec="black", mew=1.0)
+
+
+def draw_censored(ax, d):
+    """A marker at the centre of every censored cell of a critical-radius map (▲ r_c >= r_max,
+    ▼ r_c < r_min), over the colour and hatching, so censored cells never pass for values."""
+    for key, marker in CENSOR_MARKERS:
+        iy, ix = np.nonzero(d.get(key, np.zeros((0, 0), bool)))
+        if iy.size:
+            ax.plot(np.asarray(d["x"])[ix], np.asarray(d["y"])[iy], zorder=6,
+                    **censor_style(marker))
+
+
 def draw_boundary(ax, segments):
     style = boundary_style()
     for seg in segments:
@@ -198,6 +216,8 @@ def _legend_handle(kind):
         return Line2D([], [], **mu1_star_style())
     if kind == "hatch":
         return Patch(facecolor="white", edgecolor=HATCH, hatch=HATCH_PATTERN, lw=0.0)
+    if kind in dict(CENSOR_MARKERS):
+        return Line2D([], [], **censor_style(dict(CENSOR_MARKERS)[kind]))
     if kind == "grey":
         return Patch(facecolor=GREY, edgecolor="0.5", lw=0.5)
     return Patch(visible=False)

@@ -147,6 +147,7 @@ def cell_stats(sub, x, y, color):
     value = np.asarray(value, dtype=float)
     out["value"] = value
     out["masked"] = ~np.isfinite(value)
+    out["censored_above"], out["censored_below"] = censored_cells(sub, x, y, color, value)
     if counts is not None:
         out["hatched"] = sum(counts[k] for k in EXCLUDED) > 0
     else:
@@ -207,6 +208,48 @@ def _per_gain_variable(sub, x, y, color):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmin(vals, axis=extra), list(da.dims[2:])
+
+
+def _bisect_codes(ds) -> tuple:
+    """(above_r_max, below_r_min) codes of ``bisect_status`` from attrs bisect_status_names
+    (written by jaxsync radius), else the documented 1 and 2 (docs/sweeps.md)."""
+    names = json_attr(ds, "bisect_status_names")
+    above, below = 1, 2
+    if isinstance(names, dict):
+        for k, v in names.items():
+            try:
+                if v == "above_r_max":
+                    above = int(k)
+                elif v == "below_r_min":
+                    below = int(k)
+            except (TypeError, ValueError):
+                pass
+    return above, below
+
+
+def censored_cells(sub, x, y, color, value) -> tuple:
+    """(censored above, censored below), (ny, nx) bool, of a critical-radius map: the plotted min
+    over directions is censored above where every direction still converges at r_max (r_c >=
+    r_max, the true value larger), below where a direction fails already at r_min (r_c < r_min,
+    stored as 0). From ``bisect_status`` (its uncertain flag bit 16 ignored), else by comparing
+    with attrs r_max. All False for any other statistic."""
+    none = np.zeros(np.shape(value), bool)
+    if color != "critical_radius":
+        return none, none.copy()
+    if "bisect_status" in sub and set(sub["bisect_status"].dims) >= {x, y}:
+        st = np.asarray(ordered(sub["bisect_status"], (y, x)).values)
+        code = np.where(np.isfinite(st), st, 0).astype(np.int64) & ~16
+        above_c, below_c = _bisect_codes(sub)
+        extra = tuple(range(2, code.ndim))
+        above = np.all(code == above_c, axis=extra) if extra else code == above_c
+        below = np.any(code == below_c, axis=extra) if extra else code == below_c
+        return above & ~below, below
+    try:
+        r_max = float(sub.attrs.get("r_max"))
+    except (TypeError, ValueError):
+        return none, none.copy()
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(value) & (value >= r_max), none.copy()
 
 
 def _bilinear(uc, vc, Z, pu, pv):
@@ -411,7 +454,8 @@ def heatmap_data(ds, x: str, y: str, color: str = "converged_fraction", select: 
     variant = ds.attrs.get("thm3_variant", "variant unknown")
     tot = _totals(data)
     legend = (_margin_legend(data, thm3, has_margin, variant)
-              + _mu1_star_legend(mu1_star, in_range) + _exclusion_legend(data, tot, color))
+              + _mu1_star_legend(mu1_star, in_range) + _exclusion_legend(data, tot, color)
+              + _censored_legend(data, ds))
     return HeatmapData(
         panels=data, x=x, y=y, x_edges=xe, y_edges=ye, logx=logx, logy=logy, vmin=lo, vmax=hi,
         log_norm=color == "critical_radius" and lo > 0 and hi / lo > 20, color=color,
@@ -520,6 +564,27 @@ def _exclusion_legend(data, tot, color) -> list:
                "median_decay_rate": "no converged run with a rate fit"}.get(color, "no value")
         out.append(("grey", f"grey: no data ({why}) in {n_masked} "
                     f"cell{'s' if n_masked != 1 else ''}"))
+    return out
+
+
+def _censored_legend(data, ds) -> list:
+    """Legend entries for the markers of censored critical-radius cells."""
+    out = []
+    n_above = int(sum(np.sum(d["censored_above"]) for d in data))
+    n_below = int(sum(np.sum(d["censored_below"]) for d in data))
+    s = lambda n: "s" if n != 1 else ""  # noqa: E731
+    if n_above:
+        r_max = ds.attrs.get("r_max")
+        lim = f" = {fmt(r_max)}" if r_max is not None else ""
+        out.append(("censored_above", f"▲ censored, r_c ≥ r_max{lim} in {n_above} cell{s(n_above)}:"
+                    " every direction still converges at the search limit\n(the true r_c is "
+                    "larger)"))
+    if n_below:
+        r_min = ds.attrs.get("r_min")
+        lim = f" = {fmt(r_min)}" if r_min is not None else ""
+        out.append(("censored_below", f"▼ censored, r_c < r_min{lim} in {n_below} "
+                    f"cell{s(n_below)}: a direction fails already at the smallest radius tried "
+                    "(drawn as 0)"))
     return out
 
 

@@ -51,6 +51,9 @@ def heatmap(ds, out_stem: Path, x: str, y: str, color: str = "converged_fraction
       counts     {converged, bounded, diverged, unstable, undecided, invalid, not_run, other}:
                  (ny, nx) int counts over ic (None without status);
       hatched    (ny, nx) bool; masked (ny, nx) bool;
+      censored_above, censored_below  (ny, nx) bool: critical-radius cells whose min over
+                 directions is censored (every direction converges at r_max: marker ▲; a
+                 direction fails at r_min: marker ▼); all False for other statistics;
       margin     (ny, nx) or None; margin_state 'crossing' | 'all' | 'none' | 'nan' | None;
       boundary   list of (k, 2) vertex arrays [data units], margin > 0 on their left;
       mu1_star   float or None.
@@ -66,6 +69,7 @@ def heatmap(ds, out_stem: Path, x: str, y: str, color: str = "converged_fraction
     mesh = None
     for k, (ax, d) in enumerate(zip(axes, hd.panels)):
         mesh = D.draw_cells(ax, d, xe, ye, cm, norm)
+        D.draw_censored(ax, d)
         D.draw_boundary(ax, d["boundary"])
         if d["mu1_star"] is not None and hd.mu1_star_in_range:
             D.draw_mu1_star(ax, d["mu1_star"], vertical=x == "mu1")
