@@ -353,19 +353,23 @@ def cmd_radius(args) -> int:
 
 def cmd_plot(args) -> int:
     run_dir = Path(args.run_dir)
-    nc = run_dir / "results.nc"
     if not run_dir.is_dir():
-        raise CliError(f"{run_dir}: no such folder (give the output folder of a sweep)")
-    if not os.path.lexists(nc):
-        raise CliError(f"{run_dir} holds no results.nc (run or finish the sweep first)")
+        raise CliError(f"{run_dir}: no such folder (give the output folder of a sweep or of a "
+                       f"radius study)")
+    # a sweep folder's results.nc, else a radius study's radius.nc (docs/sweeps.md)
+    nc = next((run_dir / n for n in ("results.nc", "radius.nc")
+               if os.path.lexists(run_dir / n)), None)
+    if nc is None:
+        raise CliError(f"{run_dir} holds no results.nc (jaxsync sweep) or radius.nc (jaxsync "
+                       f"radius); run or finish it first")
     _check_regular_file(str(nc), "results file")
-    from .plots import ResultsFileError, plot_run_dir
+    from .plots import PlotRequestError, ResultsFileError, plot_run_dir
     opts = {}
     if args.color:
         opts["colors"] = [args.color]
     try:
         paths = plot_run_dir(run_dir, **opts)
-    except ResultsFileError as exc:
+    except (ResultsFileError, PlotRequestError) as exc:
         raise CliError(str(exc)) from None
     for pth in paths:
         print(f"jaxsync plot: wrote {pth}")

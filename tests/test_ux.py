@@ -256,7 +256,7 @@ def test_one_d_sweep_end_to_end_modes(tmp_path):
     assert {n: m for n, m in files.items() if m != 0o644} == {}
     assert "figures/lines_mu2.png" in files
     assert "compiling" in p.stderr
-    assert p.stderr.index("compiling") < p.stderr.index("/6 runs")
+    assert p.stderr.index("compiling") < p.stderr.index("/6 runs (")
 
 
 # ------------------------------------------------------------------ help texts
