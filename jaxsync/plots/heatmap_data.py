@@ -576,15 +576,15 @@ def _censored_legend(data, ds) -> list:
     if n_above:
         r_max = ds.attrs.get("r_max")
         lim = f" = {fmt(r_max)}" if r_max is not None else ""
-        out.append(("censored_above", f"▲ censored, r_c ≥ r_max{lim} in {n_above} cell{s(n_above)}:"
-                    " every direction still converges at the search limit\n(the true r_c is "
+        out.append(("censored_above", f"censored: r_c ≥ r_max{lim} in {n_above} cell{s(n_above)}"
+                    " (every direction still converges at the search limit;\nthe true r_c is "
                     "larger)"))
     if n_below:
         r_min = ds.attrs.get("r_min")
         lim = f" = {fmt(r_min)}" if r_min is not None else ""
-        out.append(("censored_below", f"▼ censored, r_c < r_min{lim} in {n_below} "
-                    f"cell{s(n_below)}: a direction fails already at the smallest radius tried "
-                    "(drawn as 0)"))
+        out.append(("censored_below", f"censored: r_c < r_min{lim} in {n_below} "
+                    f"cell{s(n_below)} (a direction fails already at the smallest radius "
+                    "tried;\ndrawn as 0)"))
     return out
 
 

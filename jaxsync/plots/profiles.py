@@ -154,6 +154,11 @@ def line_plot(ds, out_stem: Path, x: str, colors=None, *, title: str | None = No
             if c is not None and c.any():
                 ax.plot(xc[c], v[c], marker, ms=8, mfc="white", mec="black", ls="none",
                         zorder=5, label=txt)
+        if (~ok).any():
+            why = {"converged_fraction": "no decided run",
+                   "median_decay_rate": "no converged run with a rate fit"}.get(color, "no value")
+            ax.plot([], [], " ", label=f"{int(np.sum(~ok))} point(s) without data ({why}) "
+                                       "not drawn")
         if color == "converged_fraction":
             ax.set_ylim(-0.05, 1.05)
         if color == "critical_radius" and np.all(v[ok] > 0) and ok.any():
