@@ -173,7 +173,8 @@ def test_one_d_sweep_line_plot(tmp_path):
     (thr,) = d["threshold"]
     assert thr == pytest.approx(30.0, rel=1e-9)
     assert res.axes[0].get_xscale() == "log" and len(res.axes) == 2
-    vlines = [ln for ln in res.axes[0].get_lines() if np.ptp(ln.get_xdata()) == 0]
+    vlines = [ln for ln in res.axes[0].get_lines()
+              if len(ln.get_xdata()) == 2 and np.ptp(ln.get_xdata()) == 0]
     assert vlines and vlines[0].get_xdata()[0] == pytest.approx(30.0)
 
 
