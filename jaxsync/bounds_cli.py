@@ -290,7 +290,8 @@ def bounds_for_config(cfg, variant: str = "printed", json_path=None, eta0: float
     ``json_path`` (atomic, ``allow_nan=False``) when given. Returns the exit code (0).
 
     Expects float64 enabled (the CLI does it). Bad input raises ConfigError/CliError (exit 2);
-    an unwritable ``json_path`` raises OSError (exit 3), after the text report is printed.
+    an unwritable ``json_path`` raises OSError naming it (exit 3), after the text report is
+    printed (the CLI checks the path before computing).
     """
     from .config import ConfigError
 
@@ -303,9 +304,16 @@ def bounds_for_config(cfg, variant: str = "printed", json_path=None, eta0: float
     rep = compute_bounds(cfg, variant=variant, eta0=eta0)
     print(format_bounds_report(rep))
     if json_path is not None:
-        text = json.dumps(rep, indent=2, allow_nan=False)
-        path = Path(json_path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, text + "\n")
+        write_json_report(Path(json_path), json.dumps(rep, indent=2, allow_nan=False) + "\n")
         print(f"wrote {json_path}")
     return 0
+
+
+def write_json_report(path: Path, text: str) -> None:
+    """Atomic write of the JSON report; an OSError names ``path`` (the user's), never the
+    temp file beside it."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, text)
+    except OSError as exc:
+        raise OSError(exc.errno, f"cannot write {path}: {exc.strerror or exc}") from None

@@ -20,8 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-from .codes import EXIT_INPUT, EXIT_IO, EXIT_OK, EXIT_SIGINT, HEATMAP_COLORS, THM3_VARIANTS
-from .runtime import default_cpu_devices, setup_jax
+# Nothing here imports numpy or jax at load: main() installs the signal handlers before any
+# heavy import (jaxsync.codes and jaxsync.runtime load numpy), so they are imported where used.
 
 #: what ``jaxsync --help`` says the program is.
 DESCRIPTION = ("jaxsync: batch simulation of cooperative robot synchronization with estimated "
@@ -49,9 +49,10 @@ MAX_LINE_CHARS = 2000
 
 
 class CliError(Exception):
-    def __init__(self, message, code=EXIT_INPUT):
+    def __init__(self, message, code=None):
+        from .codes import EXIT_INPUT
         super().__init__(message)
-        self.code = code
+        self.code = EXIT_INPUT if code is None else code
 
 
 def _one_line(msg) -> str:
@@ -110,6 +111,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage block): ``jaxsync: error: ...``, exit 2."""
 
     def error(self, message):
+        from .codes import EXIT_INPUT
         self.exit(EXIT_INPUT, f"jaxsync: error: {_one_line(message)} (see jaxsync "
                               f"{self.prog.split(' ', 1)[1] + ' ' if ' ' in self.prog else ''}"
                               f"--help)\n")
@@ -135,6 +137,7 @@ def _check_regular_file(path: str, what: str) -> None:
 
 def _probe_writable(out: Path):
     """Pre-flight: fail with exit 3 before any compile if the output folder is unwritable."""
+    from .codes import EXIT_IO
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".jaxsync_probe"
@@ -173,6 +176,8 @@ def _num(v, fmt: str) -> str:
 
 
 def cmd_run(args) -> int:
+    from .codes import EXIT_OK
+    from .runtime import setup_jax
     from .config import dump_yaml, load_run_config
     _check_regular_file(args.config, "config")
     cfg = load_run_config(args.config, args.overrides)
@@ -199,6 +204,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_bounds(args) -> int:
+    from .runtime import setup_jax
     from .config import load_run_config
     _check_regular_file(args.config, "config")
     cfg = load_run_config(args.config, args.overrides)
@@ -281,6 +287,7 @@ class _Interrupted(Exception):
 
 
 def cmd_sweep(args) -> int:
+    from .runtime import default_cpu_devices, setup_jax
     from .sweep import spec as S
     distributed = _check_distributed_args(args)
     _check_regular_file(args.sweep, "sweep file")
@@ -326,6 +333,7 @@ def check_radius_size(cfg, allow_large: bool, max_points: int) -> int:
 
 
 def cmd_radius(args) -> int:
+    from .runtime import default_cpu_devices, setup_jax
     from .sweep.spec import load_sweep_config
     if args.r_min is not None and args.r_max is not None and not args.r_min < args.r_max:
         raise CliError(f"--r-min {args.r_min:g} must be below --r-max {args.r_max:g}")
@@ -352,6 +360,7 @@ def cmd_radius(args) -> int:
 
 
 def cmd_plot(args) -> int:
+    from .codes import EXIT_OK
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
         raise CliError(f"{run_dir}: no such folder (give the output folder of a sweep or of a "
@@ -377,6 +386,7 @@ def cmd_plot(args) -> int:
 
 
 def make_parser():
+    from .codes import HEATMAP_COLORS, THM3_VARIANTS
     chunk = _int_opt(1, MAX_CHUNK_SIZE)
     devices = _int_opt(1, MAX_DEVICES)
     points = _int_opt(1, 2**62)
@@ -508,11 +518,18 @@ def main(argv=None) -> int:
     try:
         return _main(argv)
     finally:
-        if installed:
+        # The outcome is decided: a late signal must not print a second line or a traceback.
+        # A process (argv None) keeps the recording handlers until it exits; an in-process
+        # call (tests, scripts) gets its caller's handlers back.
+        signals.settle()
+        if installed and argv is not None:
             signals.uninstall()
+        elif installed:
+            signals.ignore()   # process exit: the interpreter's teardown would reset SIG_DFL
 
 
 def _main(argv) -> int:
+    from .codes import EXIT_INPUT, EXIT_INTERRUPTED, EXIT_IO
     from .sweep.store import signals
     ap = make_parser()
     # Overrides may also follow options (`bounds cfg --variant x a.b=1`): argparse leaves such
@@ -520,11 +537,17 @@ def _main(argv) -> int:
     raw_argv = list(sys.argv[2:] if argv is None else argv[1:])
     args = None
     try:
-        args, extra = ap.parse_known_args(argv)
-        args.raw_argv = raw_argv
-        bad = [e for e in extra if e.startswith("-") or "=" not in e or not hasattr(args, "overrides")]
-        if bad:
-            ap.error(f"unrecognized arguments: {' '.join(bad)}")
+        try:
+            args, extra = ap.parse_known_args(argv)
+            args.raw_argv = raw_argv
+            bad = [e for e in extra
+                   if e.startswith("-") or "=" not in e or not hasattr(args, "overrides")]
+            if bad:
+                ap.error(f"unrecognized arguments: {' '.join(bad)}")
+        except SystemExit as exc:        # argparse: an error (its one line is out) or --help
+            if isinstance(exc, signals.TerminatedBySignal):
+                raise
+            return exc.code if isinstance(exc.code, int) else EXIT_INPUT
         if extra:
             args.overrides = list(args.overrides) + extra
         # run/bounds/plot have no chunk boundary to stop at: a signal stops them at once.
@@ -551,7 +574,7 @@ def _main(argv) -> int:
             print("jaxsync: error: out of memory (a smaller sweep, --chunk-size or "
                   "--max-points helps)", file=sys.stderr)
             return EXIT_IO
-        if signals.received() is not None and code not in (130, 143):
+        if signals.received() is not None and code not in EXIT_INTERRUPTED:
             # a signal after the last check (plots, assembly): the work is saved; say so
             return _interrupted(args, signals.received())
         return code

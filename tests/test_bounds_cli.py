@@ -173,10 +173,13 @@ def test_infeasible_and_odd_eta0_are_values(capsys, tmp_path):
     assert rep["summary"]["mu2_required_at_mu1"] == "infeasible"
     assert rep["theorem3"]["fixed_eta0"]["binding"] == "mu1 > mu1*"
     assert rep["errors"] == [] and "infeasible" in out
+    # eta0 <= 0 from the command line is bad input (exit 2, one line); the library reports it
+    # as the violated condition (23)
     rc, out, err, rep = run_bounds(capsys, "--eta0", "-0.1", json_path=tmp_path / "e.json")
-    assert rc == 0, err
+    assert rc == 2 and "--eta0" in err and err.count("\n") == 1, err
+    rep = compute_bounds(load_run_config(CFG), eta0=-0.1)
     assert rep["theorem3"]["fixed_eta0"]["binding"] == "eta0 > 0"
-    assert rep["theorem3"]["best_eta0"]["satisfied"]        # does not depend on --eta0
+    assert rep["theorem3"]["best_eta0"]["satisfied"]        # does not depend on eta0
 
 
 def test_bad_input_exits_2(capsys):
@@ -206,8 +209,8 @@ def test_sufficiency_smoke_margin_positive_converges():
     assert best["satisfied"] and best["margin"] > 0
     b = build(cfg)
     m, _tr, _conf = run_built(b)
-    assert int(m["status"]) == Status.CONVERGED
-    assert all(math.isfinite(float(e)) and float(e) < 1e-3 for e in m["final_e"])
+    assert int(m.status) == Status.CONVERGED
+    assert all(math.isfinite(float(e)) and float(e) < 1e-3 for e in m.final_e)
 
 
 def test_unwritable_json_refused_before_computing(tmp_path, capsys, monkeypatch):
@@ -226,8 +229,8 @@ def test_unwritable_json_refused_before_computing(tmp_path, capsys, monkeypatch)
         assert err.count("\n") == 1 and f"--json {target}" in err and ".tmp" not in err
 
 
-def test_atomic_json_writer_names_the_users_path(tmp_path):
+def test_json_writer_names_the_users_path(tmp_path):
     import jaxsync.bounds_cli as BC
     with pytest.raises(OSError) as ei:
-        BC._atomic_write_text(Path("/proc/x.json"), "{}")
-    assert ei.value.filename == "/proc/x.json"
+        BC.write_json_report(Path("/proc/x.json"), "{}")
+    assert "cannot write /proc/x.json" in str(ei.value) and ".tmp" not in str(ei.value)

@@ -1,7 +1,8 @@
 """jaxsync.sweep.store: atomic chunks, resume, kill -9, corruption, lock, disk full, assembly.
 
-Kill/resume, corruption, lock, disk full, assembly (docs/reliability.md). A toy "compute" (numpy, arrays = f(global index)) stands in for
-the engine; the kill tests run it in a subprocess that loads the store package by path (no jax import).
+The store contract of docs/reliability.md. A toy "compute" (numpy, arrays = f(global index))
+stands in for the engine; the kill tests run it in a subprocess that imports the store from
+this checkout (no jax import).
 """
 import errno
 import json
@@ -104,7 +105,7 @@ def covered_exactly_once(out, n):
 RUNNER = TOY_SRC + r'''
 import importlib, json, os, resource, sys, time
 from pathlib import Path
-sys.path.insert(0, str(Path(sys.argv[1]).parents[3]))   # the checkout: jaxsync/sweep/store/__init__.py
+sys.path.insert(0, str(Path(sys.argv[1]).parents[3]))   # the checkout that holds the store
 st = importlib.import_module("jaxsync.sweep.store")
 assert "jax" not in sys.modules
 
@@ -536,16 +537,16 @@ def test_readonly_mid_run_is_exit_3(tmp_path, monkeypatch):
     out = tmp_path / "out"
     s = make(out, 8).open(YAML, CFG, PROV)
     s.write_chunk(0, toy(np.arange(8)))
-    real = st.chunks.tempfile.mkstemp
+    real = tempfile.mkstemp
 
     def ro_mkstemp(*a, **kw):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), kw.get("dir"))
-    monkeypatch.setattr(st.chunks.tempfile, "mkstemp", ro_mkstemp)
+    monkeypatch.setattr(tempfile, "mkstemp", ro_mkstemp)
     with pytest.raises(StoreError) as ei:
         s.write_chunk(8, toy(np.arange(8, 16)))
     assert ei.value.exit_code == 3 and "cannot write chunk 1 (runs 8..16)" in str(ei.value)
     assert "Read-only file system" in str(ei.value)
-    monkeypatch.setattr(st.chunks.tempfile, "mkstemp", real)
+    monkeypatch.setattr(tempfile, "mkstemp", real)
     s.close()
     assert run(out, 8) == 7
     assert_bitwise(load(out), expected())

@@ -28,7 +28,8 @@ from ..labels import confirmation_substeps, needs_confirmation, rule_v2
 
 log = logging.getLogger("jaxsync.sweep")
 
-__all__ = ["element_gains", "ChunkProgram", "run_sweep", "MAX_CONFIRM_SUBSTEPS"]
+__all__ = ["element_gains", "ChunkProgram", "run_sweep", "MAX_CONFIRM_SUBSTEPS", "padded_batch",
+           "rows_per_block"]
 
 #: every per-device batch of a chunk program is a multiple of this many bytes of one float
 #: per row, i.e. of 8 float64 / 16 float32 rows: a whole number of the widest CPU vector

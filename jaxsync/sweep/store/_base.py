@@ -6,14 +6,13 @@ import datetime as _dt
 import errno
 import json
 import logging
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
 from ...codes import EXIT_INPUT, EXIT_IO, EXIT_LOCKED  # noqa: F401  (re-exported)
-from ...runtime import atomic_write as _atomic_write_bytes, fsync_dir as _fsync_dir  # noqa: F401
+from ...runtime import atomic_write as _atomic_write_bytes  # noqa: F401  (used by chunks)
+from ...runtime import fsync_dir as _fsync_dir  # noqa: F401  (used by chunks)
 
 log = logging.getLogger("jaxsync.sweep.store")
 
@@ -100,13 +99,6 @@ def _dumps(obj: Any, indent: Optional[int] = None) -> str:
 def _normalise(obj: Any) -> Any:
     """What ``obj`` becomes after a JSON round trip (tuples -> lists, numpy -> Python)."""
     return json.loads(_dumps(obj))
-
-
-def _unlink_quiet(path) -> None:
-    try:
-        os.unlink(path)
-    except OSError:
-        pass
 
 
 def _flatten(d: Any, prefix: str = "") -> dict:

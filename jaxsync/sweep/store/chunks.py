@@ -8,7 +8,6 @@ import hashlib
 import json
 import os
 import socket
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Mapping, Optional
@@ -19,7 +18,7 @@ from ._base import (CHUNK_DIR, CONFIG_NAME, CORRUPT_DIR, EXIT_INPUT, EXIT_IO, FO
                     MANIFEST_NAME, PROVENANCE_NAME, TMP_PATTERN, YAML_NAME, IncompleteSweepError,
                     StoreError, _CHUNK_RE, _Corrupt, _IDX_KEY, _META_KEY, _NO_SPACE, _PROBE_PREFIX,
                     _RESERVED, _ZIP_TIME, _atomic_write_bytes, _dumps, _fsync_dir, _reason,
-                    _unlink_quiet, _utc_now, config_diff, log)
+                    _utc_now, config_diff, log)
 from .lock import _LockMixin
 from .netcdf import _NetcdfMixin
 
