@@ -119,10 +119,18 @@ def test_plot_radius_dir(tmp_path, capsys):
     assert "results.nc" in capsys.readouterr().err
 
 
+def help_text(capsys, argv) -> str:
+    """stdout of ``jaxsync ARGV --help`` run in-process (exit 0, returned or raised)."""
+    try:
+        rc = main(argv + ["--help"])
+    except SystemExit as exc:
+        rc = exc.code
+    assert rc in (0, None)
+    return capsys.readouterr().out
+
+
 def test_plot_color_help_says_what_works(capsys):
-    with pytest.raises(SystemExit):
-        main(["plot", "--help"])
-    text = " ".join(capsys.readouterr().out.split())
+    text = " ".join(help_text(capsys, ["plot"]).split())
     assert "radius.nc" in text and all(c in text for c in HEATMAP_COLORS)
 
 
@@ -263,17 +271,13 @@ def test_one_d_sweep_end_to_end_modes(tmp_path):
 # ------------------------------------------------------------------ help texts
 
 def test_top_level_help_is_a_description(capsys):
-    with pytest.raises(SystemExit):
-        main(["--help"])
-    text = capsys.readouterr().out
+    text = help_text(capsys, [])
     assert "no maths" not in text and "Argument parsing" not in text
     assert "simulat" in text and "gain" in text
 
 
 def test_radius_options_have_help_with_defaults(capsys):
-    with pytest.raises(SystemExit):
-        main(["radius", "--help"])
-    text = capsys.readouterr().out
+    text = help_text(capsys, ["radius"])
     opts = text.split("options:", 1)[1]
     blocks = [b.strip() for b in opts.split("\n  -")[1:]]
     for b in blocks:
