@@ -189,7 +189,8 @@ def cmd_run(args) -> int:
     setup_jax()
     from .runner import run_to_folder
     written = []
-    s = run_to_folder(cfg, out, dump_yaml(cfg), figure=not args.no_figure, written=written)
+    s = run_to_folder(cfg, out, dump_yaml(cfg), figure=not args.no_figure, written=written,
+                      overrides=args.overrides)
     integ = s["integration"]
     print(f"{cfg.name}: {s['verdict']}  (status {s['status']})")
     for k, v in s["errors"].items():

@@ -128,11 +128,12 @@ def run_built(b: Built):
 
 
 def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = True,
-                  written: list | None = None) -> dict:
+                  written: list | None = None, overrides=()) -> dict:
     """Simulate ``cfg`` and write resolved_config.yaml, trajectory.npz, summary.json and (with
-    ``figure``) figure.png/pdf into ``out``. Returns the summary; the names of the files
-    written, in order, are appended to ``written`` when a list is given (what the CLI
-    reports)."""
+    ``figure``) figure.png/pdf into ``out`` (the run page of :func:`jaxsync.plots.run_page`,
+    titled with the gains and the command line's ``overrides``). Returns the summary; the
+    names of the files written, in order, are appended to ``written`` when a list is given
+    (what the CLI reports)."""
     written = [] if written is None else written
     b = build(cfg)
     needed = b.substeps
@@ -156,7 +157,11 @@ def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = 
     atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
     written.append("summary.json")
     if figure:
-        from .plots import time_plot
-        time_plot(tr, out / "figure", title=cfg.name, joint=0)
+        from .plots import run_page, run_title
+        g = cfg.gains
+        gains = dict(K_p=g.K_p, K_d=g.K_d, mu1=g.mu1, mu2=g.mu2, coupling=g.coupling,
+                     topology=cfg.coupling.topology, controller=cfg.controller.type)
+        run_page(tr, out / "figure", title=run_title(cfg.name, gains, overrides),
+                 summary=summary)
         written.extend(["figure.png", "figure.pdf"])
     return summary

@@ -333,3 +333,44 @@ def test_eta_leaves_the_compile_out(monkeypatch):
     clock[0] = 110.0                  # 10 more runs in 10 s: 1 run/s, 20 runs left
     pr.update(10, st)
     assert "ETA     20 s" in buf.getvalue().splitlines()[-1]
+
+
+# ------------------------------------------------------------------ the run figure
+
+def test_run_page_answers_did_it_synchronize(tmp_path):
+    """The run figure shows every joint of every robot, e_ii and e_ij on log axes, observer
+    errors (log), every torque with its limits, the verdict, and the gains and overrides in
+    its title (it showed joint 1 only, linear, nothing else)."""
+    p, n, T = 3, 2, 200
+    t = np.linspace(0.0, 2.0, T)
+    decay = np.exp(-2.0 * t)[:, None, None]
+    q_d = np.stack([np.sin(t), np.cos(t)], axis=1)
+    q = q_d[:, None, :] + 0.3 * decay * np.arange(1, p + 1)[None, :, None]
+    tr = dict(t=t, q=q, q_d=q_d, q_dot=np.gradient(q, t, axis=0), q_hat=q - 1e-3 * decay,
+              v_hat=np.gradient(q, t, axis=0), tau=np.ones((T, p, n)))
+    tr["v_hat"][:] -= 1e-2 * decay                  # z = q_dot - v_hat = 1e-2 exp(-2 t)
+    summary = {"verdict": "converged", "status": "CONVERGED",
+               "errors": {"e_11": {"final": 1e-4, "peak": 0.3}}, "decay_rate_s_c": 2.0,
+               "peak_torque": {"tau_1": 1.0}}
+    title = plots.run_title("pair", {"K_p": [10.0, 10.0, 10.0], "mu1": 60.0,
+                                     "topology": "ring"}, ["gains.mu1=60"])
+    paths = plots.run_page(tr, tmp_path / "figure", title=title, summary=summary,
+                           tau_limits=5.0)
+    assert [f.name for f in paths] == ["figure.png", "figure.pdf"]
+    assert all(f.stat().st_size > 1000 for f in paths)
+    ax = paths.data[0]
+    assert len(ax["positions"].get_lines()) == n + p * n          # q_d per joint + every q_i
+    for k in ("tracking", "synchronization", "observer"):
+        assert ax[k].get_yscale() == "log", k
+    assert len(ax["tracking"].get_lines()) == p
+    assert len(ax["synchronization"].get_lines()) == p * (p - 1) // 2
+    assert len(ax["observer"].get_lines()) == 2 * p
+    z1 = ax["observer"].get_lines()[1].get_ydata()
+    np.testing.assert_allclose(z1, np.sqrt(n) * 1e-2 * np.exp(-2.0 * t), rtol=1e-12)
+    lim = [ln for ln in ax["torques"].get_lines() if np.ptp(ln.get_ydata()) == 0
+           and abs(ln.get_ydata()[0]) == 5.0]
+    assert len(ax["torques"].get_lines()) == p * n + 2 * n and len(lim) == 2 * n
+    text = " ".join(t_.get_text() for t_ in ax["summary"].texts)
+    assert "converged" in text and "decay rate" in text
+    assert paths.figure.get_suptitle().startswith("pair: K_p = 10, μ1 = 60, topology ring")
+    assert "overrides: gains.mu1=60" in paths.figure.get_suptitle()

@@ -16,12 +16,12 @@ from __future__ import annotations
 from .draw import PlotResult
 from .heatmap_data import MAX_PANELS, HeatmapData, heatmap_data, status_counts, zero_contour
 from .heatmaps import heatmap
-from .lines import radius_scaling_plot, time_plot
+from .lines import radius_scaling_plot, run_page, run_title, time_plot
 from .profiles import line_plot, threshold_crossings
 from .run_dir import PlotRequestError, ResultsFileError, available_colors, open_run_dir, plot_run_dir
 from .text import AXIS_LABELS, COLOR_LABELS, axis_label
 
-__all__ = ["time_plot", "heatmap", "heatmap_data", "HeatmapData", "radius_scaling_plot",
+__all__ = ["time_plot", "run_page", "run_title", "heatmap", "heatmap_data", "HeatmapData", "radius_scaling_plot",
            "plot_run_dir", "open_run_dir", "available_colors", "ResultsFileError",
            "PlotRequestError", "line_plot", "threshold_crossings", "PlotResult", "status_counts", "zero_contour", "axis_label",
            "AXIS_LABELS", "COLOR_LABELS", "MAX_PANELS"]

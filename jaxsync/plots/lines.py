@@ -1,5 +1,7 @@
-"""Line plots: the time plot of one run (laid out like the paper's Fig. 2/3) and the
-semi-global study (critical radius against the joint gain scale)."""
+"""Line plots: the page of one run (:func:`run_page`: positions, tracking, synchronization and
+observer errors on log axes, torques, the verdict), the paper-style time plot of one joint
+(laid out like the paper's Fig. 2/3) and the semi-global study (critical radius against the
+joint gain scale)."""
 from __future__ import annotations
 
 import textwrap
@@ -8,9 +10,139 @@ from pathlib import Path
 import numpy as np
 
 from .draw import PlotResult, figure, pyplot, save
-from .text import fmt
+from .text import fmt, fmt_gain, wrap_parts
 
-__all__ = ["time_plot", "radius_scaling_plot"]
+__all__ = ["time_plot", "run_page", "run_title", "radius_scaling_plot"]
+
+#: norms below this are drawn at it on the log axes (an exactly zero error, e.g. an observer
+#: started on the true state, has no logarithm) [rad or rad/s]
+LOG_FLOOR = 1e-16
+
+
+def run_title(name: str, gains: dict, overrides=()) -> str:
+    """'name' and the gains (K_p, K_d, mu1, mu2, coupling k, topology) on one line, the
+    command line's overrides on a second (when any)."""
+    sym = {"K_p": "K_p", "K_d": "K_d", "mu1": "μ1", "mu2": "μ2", "coupling": "k"}
+    parts = [f"{sym.get(k, k)} = {fmt_gain(v)}" if not isinstance(v, str) else f"{k} {v}"
+             for k, v in gains.items()]
+    head = f"{name}: " + ", ".join(parts)
+    if overrides:
+        head += "\noverrides: " + ", ".join(str(o) for o in overrides)
+    return head
+
+
+def _norm(a, axis=-1):
+    return np.linalg.norm(np.asarray(a, float), axis=axis)
+
+
+def run_page(tr: dict, stem: Path, title: str = "", summary: dict | None = None,
+             tau_limits=None) -> PlotResult:
+    """The figure of one run, answering "did it synchronize, how fast, at what cost":
+    positions of every joint of every robot against q_d; ||e_ii|| (tracking, q_i - q_d) and
+    ||e_ij|| (synchronization, q_i - q_j) on log axes; observer errors ||q_i - q_hat_i|| and
+    ||q_dot_i - v_hat_i|| on log axes; every joint torque (with ±limits where given, (p, n) or
+    scalar [N m]); and a text panel with the verdict, final and peak errors, decay rate and peak
+    torques from ``summary`` (the run's summary.json). Norms are Euclidean over joints, as in
+    the summary (docs/conventions.md). Writes stem.png and stem.pdf. Returns a
+    :class:`PlotResult` (the two paths; ``.data[0]`` maps the panel names positions,
+    tracking, synchronization, observer, torques, summary to their Axes).
+
+    tr: the trajectory arrays of trajectory.npz (t (T,), q, q_dot, q_hat, v_hat (T, p, n),
+    q_d (T, n), tau (T, p, n)); arrays that are missing leave their panel empty."""
+    t = np.asarray(tr["t"], float)
+    q, q_d = np.asarray(tr["q"], float), np.asarray(tr["q_d"], float)
+    p, n = q.shape[1:]
+    fig = figure((11.0, 9.6))
+    axs = fig.subplots(3, 2, sharex=False)
+    (a_q, a_e), (a_s, a_o), (a_tau, a_txt) = axs
+    colors = [f"C{j % 10}" for j in range(n)]
+    styles = ["-", "--", ":", "-."]
+    for j in range(n):
+        a_q.plot(t, q_d[:, j], color="k", lw=2.2, alpha=0.35,
+                 label="q_d" if j == 0 else None)
+        for i in range(p):
+            a_q.plot(t, q[:, i, j], color=colors[j], ls=styles[i % 4], lw=1.0,
+                     label=f"robot {i + 1}, joint {j + 1}" if p * n <= 8 else None)
+    a_q.set_ylabel("joint positions [rad]")
+    a_q.set_title("positions (grey: q_d)", fontsize=9)
+    for i in range(p):
+        a_e.plot(t, np.maximum(_norm(q[:, i] - q_d), LOG_FLOOR), lw=1.2,
+                 label=f"‖e_{i + 1}{i + 1}‖")
+    a_e.set_title("tracking errors ‖q_i − q_d‖", fontsize=9)
+    for i in range(p):
+        for j in range(i + 1, p):
+            a_s.plot(t, np.maximum(_norm(q[:, i] - q[:, j]), LOG_FLOOR), lw=1.2,
+                     label=f"‖e_{i + 1}{j + 1}‖")
+    a_s.set_title("synchronization errors ‖q_i − q_j‖", fontsize=9)
+    if "q_hat" in tr and "v_hat" in tr:
+        q_dot = np.asarray(tr["q_dot"], float)
+        for i in range(p):
+            c = f"C{i % 10}"
+            a_o.plot(t, np.maximum(_norm(q[:, i] - np.asarray(tr["q_hat"])[:, i]), LOG_FLOOR),
+                     color=c, lw=1.2, label=f"‖q̃_{i + 1}‖ [rad]")
+            a_o.plot(t, np.maximum(_norm(q_dot[:, i] - np.asarray(tr["v_hat"])[:, i]),
+                                   LOG_FLOOR), color=c, ls="--", lw=1.0,
+                     label=f"‖z_{i + 1}‖ [rad/s]")
+    a_o.set_title("observer errors q − q̂, q̇ − v̂", fontsize=9)
+    for ax in (a_e, a_s, a_o):
+        ax.set_yscale("log")
+    a_e.set_ylabel("[rad]")
+    a_s.set_ylabel("[rad]")
+    if "tau" in tr:
+        tau = np.asarray(tr["tau"], float)
+        for j in range(n):
+            for i in range(p):
+                a_tau.plot(t, tau[:, i, j], color=colors[j], ls=styles[i % 4], lw=0.9,
+                           label=f"robot {i + 1}, joint {j + 1}" if p * n <= 8 else None)
+        if tau_limits is not None:
+            lim = np.broadcast_to(np.asarray(tau_limits, float), (p, n))
+            for j in range(n):
+                for sgn in (1, -1):
+                    a_tau.axhline(sgn * float(np.max(lim[:, j])), color=colors[j], lw=0.8,
+                                  ls=(0, (2, 2)), label="torque limit" if (j, sgn) == (0, 1)
+                                  else None)
+    a_tau.set_ylabel("torque τ [N m]")
+    a_tau.set_title("joint torques", fontsize=9)
+    for ax in (a_q, a_e, a_s, a_o, a_tau):
+        ax.grid(alpha=0.3, which="both")
+        ax.tick_params(labelsize=8)
+        ax.set_xlabel("time [s]", fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="best", ncols=2 if p * n > 4 else 1)
+    a_txt.axis("off")
+    a_txt.text(0.0, 1.0, _summary_text(summary), va="top", ha="left", fontsize=8.5,
+               family="monospace", transform=a_txt.transAxes)
+    if title:
+        fig.suptitle("\n".join(wrap_parts(line, 120) for line in title.split("\n")),
+                     fontsize=10)
+    axes = {"positions": a_q, "tracking": a_e, "synchronization": a_s, "observer": a_o,
+            "torques": a_tau, "summary": a_txt}
+    return PlotResult(save(fig, stem), figure=fig, axes=list(axes.values()), data=[axes])
+
+
+def _summary_text(s: dict | None) -> str:
+    """The verdict panel: status, errors (final / peak), decay rate, peak torques, step check."""
+    if not s:
+        return "(no summary)"
+    num = lambda v, f: "n/a" if v is None else (v if isinstance(v, str) else format(v, f))  # noqa: E731
+    lines = [f"verdict: {s.get('verdict', '?')}", f"status:  {s.get('status', '?')}", "",
+             "error        final       peak   [rad]"]
+    for k, v in (s.get("errors") or {}).items():
+        lines.append(f"{k:<9} {num(v.get('final'), '10.3e')} {num(v.get('peak'), '10.3e')}")
+    lines.append("")
+    lines.append(f"decay rate of ‖s_c‖: {num(s.get('decay_rate_s_c'), '.4g')} 1/s")
+    pt = s.get("peak_torque") or {}
+    if pt:
+        lines.append("peak |τ|: " + ", ".join(f"{k} {num(v, '.3g')}" for k, v in pt.items())
+                     + " N m")
+    integ = s.get("integration") or {}
+    if integ:
+        lines.append(f"RK4: dt {integ.get('dt')} s x {integ.get('substeps')}, h·ρ = "
+                     f"{num(integ.get('h_rho'), '.3g')}"
+                     + ("" if integ.get("step_ok", True) else "  (outside the accuracy regime)"))
+    lines.append("")
+    lines.append("empirical (one simulation)")
+    return "\n".join(lines)
 
 
 def time_plot(tr: dict, stem: Path, title: str = "", joint: int = 0, robots=(0, 1)):
