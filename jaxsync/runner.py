@@ -127,7 +127,14 @@ def run_built(b: Built):
     return m, tr, confirmation
 
 
-def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = True) -> dict:
+def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = True,
+                  written: list | None = None, overrides=()) -> dict:
+    """Simulate ``cfg`` and write resolved_config.yaml, trajectory.npz, summary.json and (with
+    ``figure``) figure.png/pdf into ``out`` (the run page of :func:`jaxsync.plots.run_page`,
+    titled with the gains and the command line's ``overrides``). Returns the summary; the
+    names of the files written, in order, are appended to ``written`` when a list is given
+    (what the CLI reports)."""
+    written = [] if written is None else written
     b = build(cfg)
     needed = b.substeps
     if b.substeps_auto and b.substeps > MAX_CONFIRM_SUBSTEPS:
@@ -141,12 +148,20 @@ def run_to_folder(cfg: RunConfig, out: Path, resolved_yaml: str, figure: bool = 
     summary["name"] = cfg.name
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "resolved_config.yaml", resolved_yaml.encode())
+    written.append("resolved_config.yaml")
     import io
     buf = io.BytesIO()
     np.savez(buf, **tr, axes=np.array("time, robot, joint"))
     atomic_write(out / "trajectory.npz", buf.getvalue())
+    written.append("trajectory.npz")
     atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
+    written.append("summary.json")
     if figure:
-        from .plots import time_plot
-        time_plot(tr, out / "figure", title=cfg.name, joint=0)
+        from .plots import run_page, run_title
+        g = cfg.gains
+        gains = dict(K_p=g.K_p, K_d=g.K_d, mu1=g.mu1, mu2=g.mu2, coupling=g.coupling,
+                     topology=cfg.coupling.topology, controller=cfg.controller.type)
+        run_page(tr, out / "figure", title=run_title(cfg.name, gains, overrides),
+                 summary=summary)
+        written.extend(["figure.png", "figure.pdf"])
     return summary
