@@ -449,10 +449,9 @@ def make_parser():
     return ap
 
 
-def _interrupted(args, signum: int) -> int:
-    """One line for an interruption; for a sweep whose folder exists, the resume command."""
+def _interrupt_line(args, signum: int) -> str:
+    """The one line of an interruption; for a sweep whose folder exists, the resume command."""
     import signal as _signal
-    code = 128 + signum
     name = _signal.Signals(signum).name
     folder = getattr(args, "_folder", None)
     cmd = getattr(args, "command", None)
@@ -465,8 +464,16 @@ def _interrupted(args, signum: int) -> int:
                 f"nothing of it was saved. Rerun with: {again}")
     else:
         line = f"jaxsync{' ' + cmd if cmd else ''}: interrupted ({name})"
-    print(_one_line(line) if len(line) > MAX_LINE_CHARS else line, file=sys.stderr, flush=True)
-    return code
+    return _one_line(line) if len(line) > MAX_LINE_CHARS else line
+
+
+def _interrupted(args, signum: int) -> int:
+    print(_interrupt_line(args, signum), file=sys.stderr, flush=True)
+    return 128 + signum
+
+
+#: the parsed arguments of the command in progress (for the line of a hard stop)
+_CURRENT = {"args": None}
 
 
 def main(argv=None) -> int:
@@ -475,6 +482,8 @@ def main(argv=None) -> int:
     # ends in one line and exit 130/143, never in a silent kill or a swallowed exception.
     from .sweep.store import signals
     installed = signals.install()
+    if installed and argv is None:      # a process: "stop at once" is an immediate exit
+        signals.set_hard_stop(lambda signum: _interrupt_line(_CURRENT["args"], signum))
     try:
         return _main(argv)
     finally:
@@ -510,6 +519,7 @@ def _main(argv) -> int:
             return exc.code if isinstance(exc.code, int) else EXIT_INPUT
         if extra:
             args.overrides = list(args.overrides) + extra
+        _CURRENT["args"] = args
         # run/bounds/plot have no chunk boundary to stop at: a signal stops them at once.
         signals.set_graceful(args.command in ("sweep", "radius"))
         _early_signal_check()

@@ -58,7 +58,6 @@ import pytest
 from jaxsync.build import build
 from jaxsync.cli import main
 from jaxsync.codes import RESULT_FIELDS, Status
-from jaxsync.coupling import topology_pattern
 from jaxsync.sweep import engine as E
 from jaxsync.sweep import spec as S
 from jaxsync.sweep.engine import compute_chunk, element_gains, make_chunk_program
@@ -188,16 +187,13 @@ def chunk_events(out):
 
 
 def engine_inputs(cfg):
-    """What run_sweep builds before make_chunk_program (same closure -> same executable)."""
+    """What run_sweep builds before make_chunk_program (same closure -> same executable): the
+    builder's coupling pattern and friction time scale."""
     built = build(cfg.base)
-    cc = cfg.base.coupling
-    A = topology_pattern(cc.topology, built.p, cc.master, cc.matrix)
-    A = A[..., None] if A.ndim == 2 else A
-    pattern = jnp.asarray(np.broadcast_to(A, (built.p, built.p, built.n)), built.dtype)
     paths = tuple(a.path for a in cfg.axes)
     key = S.ic_root_key(cfg.initial)
-    return SimpleNamespace(built=built, pattern=pattern, paths=paths, key=key,
-                           rho_fric=E._friction_rate(built))
+    return SimpleNamespace(built=built, pattern=built.pattern, paths=paths, key=key,
+                           rho_fric=built.rho_fric)
 
 
 # ------------------------------------------------------------------------------ fixtures
@@ -782,9 +778,11 @@ def test_c1_c2_sigint_then_sigterm_then_resume(kill_ref, tmp_path):
     assert_bitwise(per_run(out), kill_ref)
 
 
-#: moments [s after the start] of the early-signal test: during the interpreter start-up and
-#: the imports, during jax's import and set-up, and at the engine's build / first compile.
-EARLY_SIGNAL_TIMES = (0.1, 0.6, 1.5)
+#: moments [s after the start] of the early-signal test: during the config loading and the
+#: first imports, during jax's import and set-up, and at the engine's build / first compile.
+#: Not earlier than 0.3 s: before the interpreter has run jaxsync.cli.main (~0.1 s on a loaded
+#: CI machine) no handler of ours can exist.
+EARLY_SIGNAL_TIMES = (0.3, 0.8, 1.5)
 
 
 def _signal_run(out, schedule, timeout=120):

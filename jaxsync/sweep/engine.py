@@ -631,6 +631,7 @@ def _stop_code(stop, peer, code: int) -> int:
 
 
 def _print_resume(stop, worker, progress, store, N, argv, stream) -> None:
+    stop.settle()        # this line reports the stop: a later signal must not add another
     what = ("interrupted after the chunk in flight" if stop.requested else
             "another process was interrupted")
     saved = (f"this process saved {progress.done}/{progress.total} runs of its share"

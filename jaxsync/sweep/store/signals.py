@@ -4,9 +4,10 @@ One process-wide state: :func:`install` (called first thing by the CLI, before j
 so that a signal at any moment of the start-up is caught) puts a handler on SIGINT and SIGTERM
 that only records the first signal; :class:`GracefulInterrupt` (the engine's context manager)
 adopts that state, so a signal received during the start-up (imports, build, compile) stops the
-sweep before its first chunk. A second signal stops at once: :class:`InterruptedBySignal` (a
-KeyboardInterrupt) for SIGINT, :class:`TerminatedBySignal` (a SystemExit with code 128 + signum)
-otherwise; the CLI turns both into its one-line message with the resume command.
+sweep before its first chunk. A second signal stops at once: in a CLI process
+(:func:`set_hard_stop`) by writing the one-line message with the resume command and exiting
+128 + signum; in-process, by raising :class:`InterruptedBySignal` (a KeyboardInterrupt) for
+SIGINT, :class:`TerminatedBySignal` (a SystemExit with code 128 + signum) otherwise.
 
 The handler never raises on the first signal: raising there (Python's default SIGINT handler)
 can land inside a garbage-collection callback of a C extension, where the exception is printed
@@ -15,6 +16,7 @@ as "Exception ignored" and swallowed, and the run goes on.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 from typing import Optional
@@ -49,6 +51,7 @@ class _State:
         self.force_on_second = True
         self.graceful = True                  # False: the first signal stops at once too
         self.active = False                   # a GracefulInterrupt is checking the flag
+        self.hard_stop = None                 # line(signum) -> str: stop at once = os._exit
         self.previous: dict = {}              # handlers before install()
         self.installed = False
 
@@ -68,9 +71,30 @@ def _handler(signum, frame):
                             "stop at once)", signal.Signals(signum).name)
             return
     if st.force_on_second or (first and not st.graceful):
+        if st.hard_stop is not None:
+            _exit_now(signum)
         if signum == signal.SIGINT:
             raise InterruptedBySignal(signum)
         raise TerminatedBySignal(signum)
+
+
+def _exit_now(signum: int) -> None:
+    """Stop at once in a process: write the one line and ``os._exit(128 + signum)``. Raising
+    instead can land in a garbage-collection or weakref callback, where Python prints the
+    exception as "Exception ignored" and the run goes on. Nothing is lost by the hard exit:
+    chunk files are written atomically and verified on resume, the lock is released by the
+    kernel, a torn manifest line is ignored (the store's kill -9 guarantees)."""
+    try:
+        line = _STATE.hard_stop(signum)
+        os.write(2, (line.rstrip("\n") + "\n").encode("utf-8", "replace"))
+    finally:
+        os._exit(128 + signum)
+
+
+def set_hard_stop(line) -> None:
+    """In a process (the CLI): a signal that stops at once writes ``line(signum)`` to stderr
+    and exits 128 + signum at once; None (default, and in-process use) raises instead."""
+    _STATE.hard_stop = line
 
 
 def install(signals=SIGNALS) -> bool:
@@ -80,7 +104,7 @@ def install(signals=SIGNALS) -> bool:
     if _STATE.installed:
         uninstall()
     _STATE.signum, _STATE.count, _STATE.force_on_second = None, 0, True
-    _STATE.graceful, _STATE.active = True, False
+    _STATE.graceful, _STATE.active, _STATE.hard_stop = True, False, None
     _STATE.previous = {s: signal.getsignal(s) for s in signals}
     for s in signals:
         signal.signal(s, _handler)
@@ -170,6 +194,11 @@ class GracefulInterrupt:
         _STATE.force_on_second, _STATE.graceful, _STATE.active = self.force_on_second, True, True
         self._active = True
         return self
+
+    def settle(self) -> None:
+        """The stop is being reported: from now on a signal is only recorded."""
+        if self._active:
+            settle()
 
     def _restore(self):
         if self._owner:
