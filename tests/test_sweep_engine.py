@@ -187,7 +187,8 @@ def chunk_events(out):
 
 
 def engine_inputs(cfg):
-    """What run_sweep builds before make_chunk_program (same closure -> same executable)."""
+    """What run_sweep builds before make_chunk_program (same closure -> same executable): the
+    builder's coupling pattern and friction time scale."""
     built = build(cfg.base)
     paths = tuple(a.path for a in cfg.axes)
     key = S.ic_root_key(cfg.initial)
@@ -777,9 +778,11 @@ def test_c1_c2_sigint_then_sigterm_then_resume(kill_ref, tmp_path):
     assert_bitwise(per_run(out), kill_ref)
 
 
-#: moments [s after the start] of the early-signal test: during the interpreter start-up and
-#: the imports, during jax's import and set-up, and at the engine's build / first compile.
-EARLY_SIGNAL_TIMES = (0.1, 0.6, 1.5)
+#: moments [s after the start] of the early-signal test: during the config loading and the
+#: first imports, during jax's import and set-up, and at the engine's build / first compile.
+#: Not earlier than 0.3 s: before the interpreter has run jaxsync.cli.main (~0.1 s on a loaded
+#: CI machine) no handler of ours can exist.
+EARLY_SIGNAL_TIMES = (0.3, 0.8, 1.5)
 
 
 def _signal_run(out, schedule, timeout=120):

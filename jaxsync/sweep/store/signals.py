@@ -4,9 +4,10 @@ One process-wide state: :func:`install` (called first thing by the CLI, before j
 so that a signal at any moment of the start-up is caught) puts a handler on SIGINT and SIGTERM
 that only records the first signal; :class:`GracefulInterrupt` (the engine's context manager)
 adopts that state, so a signal received during the start-up (imports, build, compile) stops the
-sweep before its first chunk. A second signal stops at once: :class:`InterruptedBySignal` (a
-KeyboardInterrupt) for SIGINT, :class:`TerminatedBySignal` (a SystemExit with code 128 + signum)
-otherwise; the CLI turns both into its one-line message with the resume command.
+sweep before its first chunk. A second signal stops at once: in a CLI process
+(:func:`set_hard_stop`) by writing the one-line message with the resume command and exiting
+128 + signum; in-process, by raising :class:`InterruptedBySignal` (a KeyboardInterrupt) for
+SIGINT, :class:`TerminatedBySignal` (a SystemExit with code 128 + signum) otherwise.
 
 The handler never raises on the first signal: raising there (Python's default SIGINT handler)
 can land inside a garbage-collection callback of a C extension, where the exception is printed
@@ -50,9 +51,9 @@ class _State:
         self.force_on_second = True
         self.graceful = True                  # False: the first signal stops at once too
         self.active = False                   # a GracefulInterrupt is checking the flag
+        self.hard_stop = None                 # line(signum) -> str: stop at once = os._exit
         self.previous: dict = {}              # handlers before install()
         self.installed = False
-        self.on_force = None                  # the CLI's one-line report of a forced stop
 
 
 _STATE = _State()
@@ -70,20 +71,30 @@ def _handler(signum, frame):
                             "stop at once)", signal.Signals(signum).name)
             return
     if st.force_on_second or (first and not st.graceful):
-        if st.on_force is not None and threading.current_thread() is threading.main_thread():
-            # A process run by the CLI stops here and now, with its one line: an exception
-            # raised from a handler lands wherever the interpreter is, and inside a weakref or
-            # garbage-collection callback it is printed as "Exception ignored" (a traceback)
-            # and swallowed. Nothing is lost by exiting at once: chunk and result files are
-            # written atomically, a stale temp file is removed at the next open, the lock is an
-            # flock the kernel releases.
-            try:
-                st.on_force(signum)
-            finally:
-                os._exit(128 + signum)
+        if st.hard_stop is not None:
+            _exit_now(signum)
         if signum == signal.SIGINT:
             raise InterruptedBySignal(signum)
         raise TerminatedBySignal(signum)
+
+
+def _exit_now(signum: int) -> None:
+    """Stop at once in a process: write the one line and ``os._exit(128 + signum)``. Raising
+    instead can land in a garbage-collection or weakref callback, where Python prints the
+    exception as "Exception ignored" and the run goes on. Nothing is lost by the hard exit:
+    chunk files are written atomically and verified on resume, the lock is released by the
+    kernel, a torn manifest line is ignored (the store's kill -9 guarantees)."""
+    try:
+        line = _STATE.hard_stop(signum)
+        os.write(2, (line.rstrip("\n") + "\n").encode("utf-8", "replace"))
+    finally:
+        os._exit(128 + signum)
+
+
+def set_hard_stop(line) -> None:
+    """In a process (the CLI): a signal that stops at once writes ``line(signum)`` to stderr
+    and exits 128 + signum at once; None (default, and in-process use) raises instead."""
+    _STATE.hard_stop = line
 
 
 def install(signals=SIGNALS) -> bool:
@@ -93,7 +104,7 @@ def install(signals=SIGNALS) -> bool:
     if _STATE.installed:
         uninstall()
     _STATE.signum, _STATE.count, _STATE.force_on_second = None, 0, True
-    _STATE.graceful, _STATE.active = True, False
+    _STATE.graceful, _STATE.active, _STATE.hard_stop = True, False, None
     _STATE.previous = {s: signal.getsignal(s) for s in signals}
     for s in signals:
         signal.signal(s, _handler)
@@ -101,16 +112,8 @@ def install(signals=SIGNALS) -> bool:
     return True
 
 
-def on_force(report) -> None:
-    """``report(signum)`` prints the process's one line when a signal stops it at once; the
-    process then exits 128 + signum from the handler (see _handler). None: raise instead
-    (InterruptedBySignal / TerminatedBySignal), for callers that handle it themselves."""
-    _STATE.on_force = report
-
-
 def uninstall() -> None:
     """Restore the handlers that :func:`install` replaced."""
-    _STATE.on_force = None
     prev, _STATE.previous = _STATE.previous, {}
     for s, h in prev.items():
         signal.signal(s, h if h is not None else signal.SIG_DFL)
@@ -119,7 +122,7 @@ def uninstall() -> None:
 
 def settle() -> None:
     """From now on a signal is only recorded (the command's outcome is decided and reported)."""
-    _STATE.graceful, _STATE.force_on_second, _STATE.on_force = True, False, None
+    _STATE.graceful, _STATE.force_on_second = True, False
 
 
 def ignore(signals=SIGNALS) -> None:
@@ -191,6 +194,11 @@ class GracefulInterrupt:
         _STATE.force_on_second, _STATE.graceful, _STATE.active = self.force_on_second, True, True
         self._active = True
         return self
+
+    def settle(self) -> None:
+        """The stop is being reported: from now on a signal is only recorded."""
+        if self._active:
+            settle()
 
     def _restore(self):
         if self._owner:
