@@ -42,3 +42,28 @@ def fake_kv(monkeypatch):
     client = FakeKeyValueClient()
     monkeypatch.setattr(multihost, "kv_client", lambda: client)
     return client
+
+
+# ------------------------------------------------------------------- the fast subset
+#: `python -m pytest -m "not slow"` is the subset to run while working (about 3 minutes on 2
+#: cores with a warm compilation cache); CI runs everything. Slow: whole sweeps in
+#: subprocesses (kill/resume, signals, multi-host, bitwise over chunk sizes and devices), the
+#: paper's experiment, radius studies, the long scipy references, and the n = 4 stand-in
+#: (its unrolled Cholesky kernel takes the longest to compile).
+SLOW_MODULES = {"test_sweep_engine.py", "test_paper_fig3.py", "test_radius.py",
+                "test_differential.py"}
+SLOW_TESTS = {
+    "tests/test_closed_loop.py::test_rk4_order_against_dop853",
+    "tests/test_closed_loop.py::test_rk4_matches_dop853_over_5s",
+    "tests/test_bounds_cli.py::test_sufficiency_smoke_margin_positive_converges",
+}
+SLOW_PARAMS = ("cft",)   # parametrised cases on the CFT stand-in
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        base = item.nodeid.split("[", 1)[0]
+        param = item.nodeid[len(base):]
+        if (item.path.name in SLOW_MODULES or base in SLOW_TESTS
+                or any(s in param for s in SLOW_PARAMS)):
+            item.add_marker(pytest.mark.slow)
