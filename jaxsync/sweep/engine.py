@@ -7,6 +7,7 @@ batch, has the same shapes; the RK4 substep count is a traced per-element argume
 """
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -38,6 +39,15 @@ __all__ = ["element_gains", "ChunkProgram", "run_sweep", "MAX_CONFIRM_SUBSTEPS",
 #: that rounds differently: measured on AVX2, a batch of 5 rows per device gave its 5th row
 #: final ||s_c|| a few ulps off, so results depended on chunk size and device count.
 ROW_BLOCK_BYTES = 64
+
+
+@functools.lru_cache(maxsize=None)
+def run_metric_fields() -> tuple:
+    """The stored per-run fields that come straight from the simulation's RunMetrics (looked
+    up on first use: this module imports no jax at load)."""
+    from ..metrics import RunMetrics
+    names = set(RunMetrics.__dataclass_fields__)
+    return tuple(k for k in RESULT_FIELDS if k in names)
 
 
 def element_gains(base, pattern, values: dict):
@@ -95,7 +105,10 @@ def element_consts(built, pattern, root_key, rho_fric: float) -> dict:
 def run_element(k: dict, gains, xi, radius, substeps, *, family: str, n_steps: int,
                 controller: str) -> dict:
     """One sweep element from its gains and error-space initial condition xi (4, p, n): the
-    simulation's online metrics as the per-run result fields (without rho, see rate_element)."""
+    per-run result fields that the simulation's RunMetrics provides (every RESULT_FIELDS name
+    that is a RunMetrics field; per-robot or per-pair values reduced to their maximum), plus
+    the IC radius. (rho comes from rate_element; h_rho, raw_status, confirmed, substeps from
+    compute_chunk.)"""
     import jax.numpy as jnp
 
     from ..simulate import simulate
@@ -103,11 +116,12 @@ def run_element(k: dict, gains, xi, radius, substeps, *, family: str, n_steps: i
     y0 = S.state_from_xi(k["problem"].trajectory, xi, family)
     m, _ = simulate(k["problem"], gains, y0, k["dt"], k["thr"], controller=controller,
                     n_steps=n_steps, substeps=substeps)
-    return dict(status=m.status, peak_s_c=m.peak_s_c, final_s_c=m.final_s_c,
-                s_c0=m.s_c0, window_max=m.window_max, decay_rate=m.decay_rate,
-                ise=m.ise, peak_tau=jnp.max(m.peak_tau), final_e=jnp.max(m.final_e),
-                peak_e_pair=jnp.max(m.peak_e_pair), t_fail=m.t_fail,
-                fail_var=m.fail_var, last_above=m.last_above, radius=radius)
+    row = {}
+    for name in run_metric_fields():
+        v = getattr(m, name)
+        row[name] = jnp.max(v) if v.ndim else v
+    row["radius"] = radius
+    return row
 
 
 def rate_element(k: dict, gains, xi, *, family: str, controller: str):
