@@ -329,17 +329,13 @@ class Component:
 
     @staticmethod
     def mass(terms):
-        out = np.empty((len(terms),) + terms[0].M.shape, dtype=object)
-        for i, T in enumerate(terms):
-            out[i] = T.M
-        return out
+        """M_i(q_i) of every robot as one (p, n, n) tile."""
+        return _per_robot(terms, "M")
 
     @staticmethod
     def gravity(terms):
-        out = np.empty((len(terms),) + terms[0].g.shape, dtype=object)
-        for i, T in enumerate(terms):
-            out[i] = T.g
-        return out
+        """g_i(q_i) of every robot as one (p, n) tile."""
+        return _per_robot(terms, "g")
 
     @staticmethod
     def _coriolis1(T: Terms, x, y):
@@ -465,6 +461,15 @@ class Component:
 
 
 _tile_tanh = np.frompyfunc(jnp.tanh, 1, 1)
+
+
+def _per_robot(terms, name: str):
+    """The per-robot tiles ``getattr(T, name)`` of a list of Terms stacked into one tile."""
+    first = getattr(terms[0], name)
+    out = np.empty((len(terms),) + first.shape, dtype=object)
+    for i, T in enumerate(terms):
+        out[i] = getattr(T, name)
+    return out
 
 
 class _ArrayK(NamedTuple):

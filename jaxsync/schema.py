@@ -699,8 +699,15 @@ def _parse_override(ov) -> tuple:
         if not keypath or any(not s for s in keypath.split(".")):
             raise ConfigError(f"{keypath!r}: expected a dotted key path", location=where)
         return keypath, copy_tree(value), where
+    return parse_override_text(ov, "gains.mu2=1e4")
+
+
+def parse_override_text(ov, example: str) -> tuple:
+    """A command-line override ``key.path=value`` -> (key path, value parsed by the strict
+    YAML loader and labelled with the override as its location, location). ``example`` is
+    shown when the text is not of that form."""
     if not isinstance(ov, str) or "=" not in ov:
-        raise ConfigError(f"override {ov!r}: expected key.path=value (e.g. gains.mu2=1e4)")
+        raise ConfigError(f"override {ov!r}: expected key.path=value (e.g. {example})")
     keypath, text = ov.split("=", 1)
     keypath = keypath.strip()
     where = f"override {shorten(repr(ov), 80)}"

@@ -9,7 +9,7 @@ import numpy as np
 
 from .heatmap_data import MAX_PANELS, gain_dims
 from .heatmaps import heatmap
-from .profiles import line_plot
+from .profiles import line_colors, line_plot
 from .text import fmt
 
 __all__ = ["plot_run_dir", "open_run_dir", "available_colors", "ResultsFileError",
@@ -74,17 +74,9 @@ def open_run_dir(run_dir: Path):
                            f"{RADIUS_NAME} (jaxsync radius); run or finish it first")
 
 
-def available_colors(ds) -> list:
-    """The named statistics ``ds`` can be coloured by: converged_fraction, median_decay_rate
-    (with decay_rate) for a sweep's results; critical_radius where the variable exists."""
-    out = []
-    if "status" in ds:
-        out.append("converged_fraction")
-        if "decay_rate" in ds:
-            out.append("median_decay_rate")
-    if "critical_radius" in ds:
-        out.append("critical_radius")
-    return out
+#: The named statistics ``ds`` can be coloured by: converged_fraction, median_decay_rate (with
+#: decay_rate) for a sweep's results; critical_radius where the variable exists.
+available_colors = line_colors
 
 
 def _check_colors(path: Path, ds, colors) -> None:

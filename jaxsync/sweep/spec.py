@@ -76,8 +76,8 @@ from .. import _yaml
 from ..codes import FAMILY_DOF, RESULT_FIELDS, SWEEPABLE, THM3_VARIANTS
 from ..config import RunConfig, to_dict
 from ..schema import (ConfigError, apply_overrides, check_float, copy_tree, describe, error,
-                      key_location, register_rules, relabel, section, setting, shorten, suggest,
-                      to_float, to_int, validate)
+                      key_location, parse_override_text, register_rules, section, setting,
+                      suggest, to_float, to_int, validate)
 
 __all__ = [
     "SweepConfig", "SweepFile", "Axis", "InitialSpec", "ICScale", "Thm3Spec", "EngineSpec",
@@ -276,21 +276,8 @@ def _split_axis_key(rest: list, where: str):
 
 
 def _parse_override(ov):
-    if not isinstance(ov, str) or "=" not in ov:
-        raise ConfigError(f"override {ov!r}: expected key.path=value (e.g. initial.count=4)")
-    keypath, text = ov.split("=", 1)
-    keypath = keypath.strip()
-    where = f"override {shorten(repr(ov), 80)}"
-    segs = keypath.split(".")
-    if not keypath or any(not s for s in segs):
-        raise ConfigError("expected key.path=value with a dotted key path", location=where)
-    try:
-        value = _yaml.load_string(text, source=where)
-    except _yaml.YAMLInputError as e:
-        raise ConfigError(f"{keypath}: cannot parse the value: {e.problem}", key=keypath,
-                          location=where) from None
-    relabel(value, where)
-    return keypath, segs, value, where
+    keypath, value, where = parse_override_text(ov, "initial.count=4")
+    return keypath, keypath.split("."), value, where
 
 
 def _child_mapping(out, name: str, where: str):
