@@ -256,8 +256,10 @@ def stiffness_estimate(problem: Problem, gains: Gains, y0: State, T: float, cont
     qs = [y0.q] + [jnp.broadcast_to(problem.trajectory.evaluate(jnp.asarray(t, y0.q.dtype))[0],
                                     y0.q.shape) for t in np.linspace(0.0, T, samples)]
     rhos += [friction_rate(problem, q) for q in qs]
-    finite = [r for r in rhos if math.isfinite(r)]
-    return max(finite) if finite else math.inf
+    # A non-finite rate anywhere (a Jacobian that overflows at huge gains) means the time
+    # scale is unknown: say so (inf), never report the finite rest as if it were the answer
+    # (that made a run at mu2 = 1e308 claim step_ok with h rho = 0.46).
+    return max(rhos) if all(math.isfinite(r) for r in rhos) else math.inf
 
 
 def build(cfg: RunConfig) -> Built:

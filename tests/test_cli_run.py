@@ -157,3 +157,21 @@ def test_long_values_shortened_in_errors(tmp_path, capsys):
         err = capsys.readouterr().err
         assert rc == 2 and err.count("\n") == 1 and len(err) < 1000, len(err)
         assert "characters]" in err
+
+
+def test_stiffness_estimate_is_inf_when_a_rate_is_not_finite():
+    """At mu2 = 1e308 (beyond the schema's bound, reachable from Python) the closed-loop
+    Jacobian overflows; the estimate must say the time scale is unknown (inf) instead of
+    returning the finite friction rate, which made jaxsync run claim step_ok (h rho = 0.46)."""
+    import dataclasses
+    import math
+    from pathlib import Path
+
+    import jax.numpy as jnp
+
+    from jaxsync.build import build, stiffness_estimate
+    from jaxsync.config import load_run_config
+    b = build(load_run_config(Path(__file__).resolve().parents[1] / "configs" / "pelican_pair.yaml"))
+    assert math.isfinite(stiffness_estimate(b.problem, b.gains, b.y0, 1.0, "observer", samples=2))
+    huge = dataclasses.replace(b.gains, mu2=jnp.asarray(1e308))
+    assert stiffness_estimate(b.problem, huge, b.y0, 1.0, "observer", samples=2) == math.inf
