@@ -248,7 +248,6 @@ def stiffness_estimate(problem: Problem, gains: Gains, y0: State, T: float, cont
     for t in np.linspace(0.0, T, samples):
         tt = jnp.asarray(t, y0.q.dtype)
         q_d, q_dot_d, _ = problem.trajectory.evaluate(tt)
-        p = y0.q.shape[0]
         q = jnp.broadcast_to(q_d, y0.q.shape)
         qd = jnp.broadcast_to(q_dot_d, y0.q.shape)
         y = State(q=q, q_dot=qd, q_hat=q, v_hat=qd)

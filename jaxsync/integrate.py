@@ -10,15 +10,8 @@ from __future__ import annotations
 import math
 
 import jax
-import jax.numpy as jnp
 
-__all__ = ["RK4_A", "RK4_B", "RK4_C", "rk4_step", "ACCURACY_LIMIT", "STABILITY_LIMIT",
-           "choose_substeps"]
-
-#: Butcher tableau of the classical RK4 (tests check sum(b) = 1 and A 1 = c).
-RK4_A = ((0.0, 0.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0), (0.0, 0.5, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0))
-RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
-RK4_C = (0.0, 0.5, 0.5, 1.0)
+__all__ = ["rk4_step", "ACCURACY_LIMIT", "STABILITY_LIMIT", "choose_substeps"]
 
 #: h rho above which a run is outside RK4's accuracy regime (confirmation needed, rule v2).
 ACCURACY_LIMIT = 0.5
