@@ -34,7 +34,6 @@ import numpy as np
 
 from ._linalg import SINGULAR_RTOL, inertia_ok, spd_solve, unrolled_spd_solve
 from .coupling import coupling_difference, solve_coupled
-from .robots.base import RobotTerms
 from .robots.friction import friction_torque
 
 __all__ = ["ARRAY", "COMPONENT", "Array", "Component", "split", "stack", "Terms"]
@@ -193,15 +192,8 @@ class Array:
 
     @staticmethod
     def full_state_solve(c, plant_terms, model_terms, b):
-        """q_ddot of the full-state loop: M_i q_ddot_i + M^_i (L q_ddot)_i = b_i for all i, one
-        (p n) x (p n) linear system; (L x)_i = sum_j K_ij (x_i - x_j) (docs/equations.md)."""
-        K = c.K
-        p, n = b.shape
-        eye_p = jnp.eye(p, dtype=K.dtype)
-        L = eye_p[:, :, None] * jnp.sum(K, axis=1)[:, None, :] - K
-        A = (eye_p[:, None, :, None] * plant_terms.M[:, :, None, :]
-             + model_terms.M[:, :, None, :] * L[:, None, :, :])          # (p, n, p, n)
-        return jnp.linalg.solve(A.reshape(p * n, p * n), b.reshape(p * n)).reshape(p, n)
+        """q_ddot of the full-state loop (see :func:`_joint_solve`)."""
+        return _joint_solve(c.K, plant_terms.M, model_terms.M, b)
 
     # ---------------------------------------------------------------------- observations
     @staticmethod
@@ -415,14 +407,11 @@ class Component:
 
     @staticmethod
     def full_state_solve(c, plant_terms, model_terms, b):
-        """The joint (p n) system has no structure to unroll profitably; it is assembled and
-        solved as arrays (LU) and split back."""
-        as_arr = lambda t: RobotTerms(M=stack(Component.mass(t).tolist()), Gamma=None,
-                                      g=None)
-        arr_c = _ArrayK(K=stack(c.K.tolist()))
-        x = Array.full_state_solve(arr_c, as_arr(plant_terms), as_arr(model_terms),
-                                   stack(b.tolist()))
-        return Component.tile(x)
+        """The joint (p n) system has no structure to unroll profitably: it is assembled and
+        solved as arrays (LU, :func:`_joint_solve`) and split back."""
+        arr = lambda t: stack(t.tolist())
+        return Component.tile(_joint_solve(arr(c.K), arr(Component.mass(plant_terms)),
+                                           arr(Component.mass(model_terms)), arr(b)))
 
     # ---------------------------------------------------------------------- observations
     @staticmethod
@@ -472,8 +461,16 @@ def _per_robot(terms, name: str):
     return out
 
 
-class _ArrayK(NamedTuple):
-    K: Any
+def _joint_solve(K, M_plant, M_model, b):
+    """q_ddot of the full-state loop: M_i q_ddot_i + M^_i (L q_ddot)_i = b_i for all i, one
+    (p n) x (p n) linear system; (L x)_i = sum_j K_ij (x_i - x_j) (docs/equations.md).
+    K (p, p, n); M_plant, M_model (p, n, n); b (p, n)."""
+    p, n = b.shape
+    eye_p = jnp.eye(p, dtype=K.dtype)
+    L = eye_p[:, :, None] * jnp.sum(K, axis=1)[:, None, :] - K
+    A = (eye_p[:, None, :, None] * M_plant[:, :, None, :]
+         + M_model[:, :, None, :] * L[:, None, :, :])          # (p, n, p, n)
+    return jnp.linalg.solve(A.reshape(p * n, p * n), b.reshape(p * n)).reshape(p, n)
 
 
 def _inertia_ok1(M):

@@ -49,6 +49,7 @@ class Built(NamedTuple):
     dtype: Any
 
 
+#: stacked terms of a team at q (p, n): M (p, n, n), Gamma (p, n, n, n), g (p, n)
 team_terms = ARRAY.terms
 
 

@@ -7,9 +7,7 @@ velocity-level ones use the estimates v_hat in the observer-based law (docs/equa
 """
 from __future__ import annotations
 
-from .backend import ARRAY
-
-__all__ = ["sync_error", "estimated_references", "estimated_torque", "team_terms"]
+__all__ = ["sync_error", "estimated_references", "estimated_torque"]
 
 
 def sync_error(ops, v, q, q_d):
@@ -34,6 +32,3 @@ def estimated_torque(ops, v, model_T, q_ddot_d, x, v_hat, q_dot_r_hat, s_dot_hat
             + ops.coriolis(model_T, v_hat, q_dot_r_hat)
             + ops.gravity(model_T) - v.K_d * s_dot_hat - v.K_p * s)
 
-
-#: stacked terms of a team at q (p, n), array backend (M (p,n,n), Gamma (p,n,n,n), g (p,n)).
-team_terms = ARRAY.terms

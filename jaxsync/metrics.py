@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .backend import COMPONENT
+from .closed_loop import ContextView
 from .codes import Status
 from .types import pytree_dataclass
 
@@ -67,32 +69,24 @@ def observe(uc, t, Y, tau, ops=None):
     Peaks are kept of the squares and the square root taken once at the end: sqrt is monotone
     and correctly rounded, so sqrt(max a^2) = max sqrt(a^2) exactly, and the per-step cost is
     one sqrt (for s_c, compared against the tolerance every step)."""
-    from .backend import COMPONENT
     ops = COMPONENT if ops is None else ops
     q, q_dot, q_hat, v_hat = ops.state_in(Y)
     p = q.shape[0]
     q_d, q_dot_d, _ = ops.desired(uc.trajectory, t)
-    K = _CouplingView(ops, uc)
+    K = ContextView(ops, uc)
     e = q - q_d
     e_dot = q_dot - q_dot_d
     q_tilde = q - q_hat
     z = q_dot - v_hat
     s = e + ops.cdiff(K, e)
     s_dot = e_dot + ops.cdiff(K, e_dot)
-    w = z - ops.view(uc.mu1) * q_tilde
+    w = z - K.mu1 * q_tilde
     rows = ops.stack_rows
     return dict(e2=rows(ops.sumsq_rows(e)),
                 e_pair2=rows(ops.sumsq_rows(ops.rows(q, pair_indices(p)))),
                 q_tilde2=rows(ops.sumsq_rows(q_tilde)), z2=rows(ops.sumsq_rows(z)),
                 tau=rows(ops.absmax_rows(ops.tile(tau))),
                 s_c=ops.sqrt(ops.sumsq_blocks(s_dot, w, s, q_tilde)))
-
-
-class _CouplingView:
-    """The coupling gains of a Context as backend values (what ops.cdiff reads)."""
-
-    def __init__(self, ops, uc):
-        self.K, self.Kbar = ops.view(uc.K), ops.view(uc.Kbar)
 
 
 class StepInfo(NamedTuple):

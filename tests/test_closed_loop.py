@@ -13,7 +13,7 @@ import helpers as H
 from jaxsync.backend import ARRAY
 from jaxsync.closed_loop import ContextView, estimated_state_field, full_state_field, make_context
 from jaxsync.codes import Status
-from jaxsync.control import team_terms
+from jaxsync.build import team_terms
 from jaxsync.coupling import coupling_difference
 from jaxsync.integrate import rk4_step
 from jaxsync.observer import observer_literal
