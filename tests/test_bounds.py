@@ -124,6 +124,33 @@ def test_team_constants_cache_and_stacked(V_M):
     assert close(out2[1].M_m, out[2].M_m, RTOL_NUMERIC_CONSTANTS)
 
 
+def test_team_constants_disk_cache(V_M, tmp_path, monkeypatch):
+    """The model constants are cached on disk keyed by a content hash of the robot, range,
+    settings, V_M and code: a second sweep reuses them exactly; another V_M, a corrupt entry or
+    JAXSYNC_NO_CONSTANTS_CACHE recompute."""
+    from jaxsync.bounds import constants as C
+    monkeypatch.setenv("JAXSYNC_CACHE_DIR", str(tmp_path / "xla"))
+    calls = []
+    real = C.model_constants
+    monkeypatch.setattr(C, "model_constants", lambda *a, **k: calls.append(1) or real(*a, **k))
+    r = Pelican.default()
+    kw = dict(n_q=256, n_dirs=16, refine=False)
+    a = B.team_model_constants([r], V_M, **kw)[0]
+    files = list((tmp_path / "constants").glob("*.json"))
+    assert len(calls) == 1 and len(files) == 1
+    b = B.team_model_constants([r], V_M, **kw)[0]
+    assert len(calls) == 1
+    assert (b.M_m, b.M_M, b.C_M, b.M_pM, b.V_M) == (a.M_m, a.M_M, a.C_M, a.M_pM, a.V_M)
+    B.team_model_constants([r], 2.0 * V_M, **kw)
+    assert len(calls) == 2
+    files[0].write_text("{not json")
+    c = B.team_model_constants([r], V_M, **kw)[0]
+    assert len(calls) == 3 and c.M_m == a.M_m
+    monkeypatch.setenv("JAXSYNC_NO_CONSTANTS_CACHE", "1")
+    B.team_model_constants([r], V_M, **kw)
+    assert len(calls) == 4
+
+
 # --- the main case of docs/bounds.md#worked-example-two-pelicans ------------------------------
 
 def test_main_case_s10(team):

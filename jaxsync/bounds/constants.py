@@ -336,9 +336,70 @@ def team_model_constants(robots, V_M: float, q_range=None, p: int | None = None,
     for r in robots:
         key = _robot_key(r, q_range, kw)
         if key not in cache:
-            cache[key] = model_constants(r, V_M, q_range, **kw)
+            cache[key] = _disk_cached(key, V_M, lambda r=r: model_constants(r, V_M, q_range, **kw))
         out.append(cache[key])
     return out
+
+
+#: Environment variable that turns the on-disk cache of model constants off (any non-empty value).
+NO_CONSTANTS_CACHE_ENV = "JAXSYNC_NO_CONSTANTS_CACHE"
+
+
+def _source_digest() -> str:
+    """sha256 of every module of the installed jaxsync package: a cached constant is only
+    reused by the code that computed it (any change to the sampling, the refinement or a robot's
+    terms changes the key)."""
+    global _SOURCE_DIGEST
+    if _SOURCE_DIGEST is None:
+        import hashlib
+        from pathlib import Path
+        root = Path(__file__).resolve().parents[1]
+        h = hashlib.sha256()
+        for f in sorted(root.rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+        _SOURCE_DIGEST = h.hexdigest()
+    return _SOURCE_DIGEST
+
+
+_SOURCE_DIGEST = None
+
+
+def _disk_cached(key, V_M: float, compute) -> ModelConstants:
+    """The model constants of one robot from the on-disk cache (next to the XLA compilation
+    cache, docs/bounds.md "Model constants"), or computed and stored there. The sampled search
+    costs seconds per robot and gives the same numbers for the same robot, range, settings,
+    velocity bound, default float type and code, so those are the key: its content hash. A
+    missing, unreadable or corrupt entry is recomputed; a cache that cannot be written is
+    skipped (it is an optimisation; a run never fails for it)."""
+    import hashlib
+    import json
+    import os
+    from pathlib import Path
+
+    from ..runtime import atomic_write, default_cache_dir
+    if os.environ.get(NO_CONSTANTS_CACHE_ENV):
+        return compute()
+    h = hashlib.sha256()
+    for part in (*key[:2], *key[2], key[3] or b"", repr(key[4]), float(V_M).hex(),
+                 str(jnp.asarray(0.0).dtype), _source_digest()):
+        h.update(part if isinstance(part, bytes) else str(part).encode())
+        h.update(b"\0")
+    path = Path(default_cache_dir()).parent / "constants" / f"{h.hexdigest()}.json"
+    try:
+        d = json.loads(path.read_text())
+        return ModelConstants(M_m=float(d["M_m"]), M_M=float(d["M_M"]), C_M=float(d["C_M"]),
+                              M_pM=float(d["M_pM"]), V_M=float(d["V_M"]),
+                              method=d["method"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    mc = compute()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, json.dumps(mc.to_dict()))
+    except (OSError, TypeError, ValueError):
+        pass
+    return mc
 
 
 #: max over unit x of ||[[-x2, -(x1 + x2)], [x1, 0]]||_2 for the Pelican (docs/bounds.md).
