@@ -118,6 +118,31 @@ class Array:
         return y.q, y.q_dot, y.q_hat, y.v_hat
 
     @staticmethod
+    def from_array(a):
+        """A (p, n) jnp array -> a value of this backend (itself)."""
+        return a
+
+    @staticmethod
+    def to_array(x):
+        """A value of this backend (or an untiled one) -> the (p, n) jnp array (itself)."""
+        return x
+
+    @staticmethod
+    def loop_state(y):
+        """A State -> the state the time loop carries (the State itself)."""
+        return y
+
+    @staticmethod
+    def loop_positions(Y):
+        """The joint positions q (p, n) of the loop state."""
+        return Y.q
+
+    @staticmethod
+    def loop_blocks(Y):
+        """The loop state's four blocks (q, q_dot, q_hat, v_hat), each a (p, n) array."""
+        return Y.q, Y.q_dot, Y.q_hat, Y.v_hat
+
+    @staticmethod
     def state_out(q, q_dot, q_hat, v_hat):
         from .types import State
         return State(q=q, q_dot=q_dot, q_hat=q_hat, v_hat=v_hat)
@@ -292,6 +317,32 @@ class Component:
     def state_in(Y):
         """The kernel state (q, q_dot, q_hat, v_hat) of p x n lists -> four (p, n) tiles."""
         return tuple(Component.tile(b) for b in Y)
+
+    @staticmethod
+    def from_array(a):
+        """A (p, n) jnp array -> a tile (split into its 0-d components)."""
+        return Component.tile(split(a))
+
+    @staticmethod
+    def to_array(x):
+        """A tile (or untiled nested lists) -> the (p, n) jnp array of its components."""
+        return stack(Component.untile(x))
+
+    @staticmethod
+    def loop_state(y):
+        """A State -> the state the time loop carries: (q, q_dot, q_hat, v_hat) of p x n
+        lists of 0-d arrays."""
+        return (split(y.q), split(y.q_dot), split(y.q_hat), split(y.v_hat))
+
+    @staticmethod
+    def loop_positions(Y):
+        """The joint positions q (p, n) of the loop state, as one array."""
+        return stack(Y[0])
+
+    @staticmethod
+    def loop_blocks(Y):
+        """The loop state's four blocks (q, q_dot, q_hat, v_hat), each p x n lists."""
+        return Y
 
     @staticmethod
     def state_out(q, q_dot, q_hat, v_hat):

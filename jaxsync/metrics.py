@@ -302,7 +302,14 @@ class Guard(NamedTuple):
         """-> (Guard, the state to keep). ``|x| <= cap`` is False for NaN, so one comparison
         per component covers both."""
         bad = []
-        for block in Y_new:
+        # the loop state: four blocks of p x n lists (component kernel) or a State of (p, n)
+        # arrays (the array form, jaxsync/simulate.py)
+        blocks = Y_new if isinstance(Y_new, tuple) else (Y_new.q, Y_new.q_dot, Y_new.q_hat,
+                                                         Y_new.v_hat)
+        for block in blocks:
+            if not isinstance(block, list):
+                bad.append(~jnp.all(jnp.abs(block) <= cap))
+                continue
             ok = None
             for row in block:
                 for v in row:

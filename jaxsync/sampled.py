@@ -25,7 +25,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from .backend import COMPONENT, split, stack
+from .backend import COMPONENT
 from .closed_loop import ContextView, disturbance_torque, estimated_controller
 from .observer import observer_literal
 
@@ -157,22 +157,23 @@ def plant_step_ros2(ops, v, c, t, q, q_dot, tau, h):
 PLANT_STEPS = {"ros2": plant_step_ros2, "rk4": plant_step_rk4}
 
 
-def sample_step(c, smp, t, Y, tau_last, j, Ts, n_sub):
+def sample_step(c, smp, t, Y, tau_last, j, Ts, n_sub, ops=COMPONENT):
     """One sampling period [t, t + Ts] of the sampled-data loop (module docstring), one team,
-    one gain set, on the component backend. Y: the kernel state (q, q_dot, q_hat, v_hat) of
-    p x n lists; tau_last (p, n) array: the actuator's previous output; j: the global sample
-    index (noise); n_sub: plant steps per sample (int or traced int). Returns (Y, tau_out,
-    aux) with aux = dict(tau=(p, n) torque applied over the sample, M_ok, sat=() 0/1)."""
-    ops = COMPONENT
+    one gain set, on backend ``ops`` (the component kernel by default; the array form for many
+    joints, jaxsync/simulate.py). Y: the loop state (``ops.loop_state``: p x n lists of
+    (q, q_dot, q_hat, v_hat) for the component kernel, a State for the array form); tau_last
+    (p, n) array: the actuator's previous output; j: the global sample index (noise); n_sub:
+    plant steps per sample (int or traced int). Returns (Y, tau_out, aux) with aux = dict(tau=
+    (p, n) torque applied over the sample, M_ok, sat=() 0/1, y=(p, n) the reading)."""
     v = ContextView(ops, c)
     q, q_dot, q_hat, v_hat = ops.state_in(Y)
-    y_arr = measure(stack(Y[0]), smp, j)
-    y = ops.tile(split(y_arr))
+    y_arr = measure(ops.loop_positions(Y), smp, j)
+    y = ops.from_array(y_arr)
     model_T = ops.terms(c.model, y)
     tau_cmd, _, _ = estimated_controller(ops, v, c, t, y, q_hat, v_hat, model_T)
-    tau_out, sat = actuator(stack(ops.untile(tau_cmd)), tau_last, smp, Ts)
+    tau_out, sat = actuator(ops.to_array(tau_cmd), tau_last, smp, Ts)
     tau_app = tau_last if smp.delay else tau_out
-    tau_t = ops.tile(split(tau_app))
+    tau_t = ops.from_array(tau_app)
     q_hat1, v_hat1 = observer_sample(ops, v, c, model_T, y, q_hat, v_hat, tau_t, Ts,
                                      smp.observer)
     step = PLANT_STEPS[smp.plant]
@@ -186,7 +187,7 @@ def sample_step(c, smp, t, Y, tau_last, j, Ts, n_sub):
         return ops.untile(qq), ops.untile(vv), ok & ok_i
 
     q1, qd1, M_ok = jax.lax.fori_loop(1, n_sub, more, (ops.untile(q1), ops.untile(qd1), M_ok))
-    Y1 = (q1, qd1, ops.untile(q_hat1), ops.untile(v_hat1))
+    Y1 = ops.state_out(q1, qd1, q_hat1, v_hat1)
     return Y1, tau_out, dict(tau=tau_app, M_ok=M_ok, sat=sat.astype(Ts.dtype), y=y_arr)
 
 

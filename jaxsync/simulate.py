@@ -14,17 +14,18 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from .backend import COMPONENT, split, stack
-from .closed_loop import KERNELS, make_context
+from .backend import ARRAY, COMPONENT, split, stack
+from .closed_loop import FIELDS, KERNELS, make_context
 from .coupling import coupling_matrix_inverse
 from .integrate import rk4_step
 from .metrics import (DEFAULT_METRICS, N_ENV, Guard, StepInfo, Thresholds, classify, envelope_bins,
                       observe)
+from .rate import COMPONENT_MAX_N
 from .sampled import sample_step
 from .types import State
 
 __all__ = ["simulate", "simulate_jit", "Record", "state_finite", "state_to_lists",
-           "lists_to_state"]
+           "lists_to_state", "kernel_backend"]
 
 
 def state_finite(y: State):
@@ -75,8 +76,12 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     if record and n_steps % record.every:
         raise ValueError(f"n_steps={n_steps} is not a multiple of record.every={record.every}")
     M_c_inv = coupling_matrix_inverse(gains.K)
-    uc = make_context(problem, gains, COMPONENT, M_c_inv)
-    field = KERNELS[controller]
+    # The component kernel (jaxsync/backend.py) up to COMPONENT_MAX_N joints per robot; above,
+    # the array form of the same equations: the unrolled kernel grows as n^3 scalar terms
+    # (Christoffel symbols) and took minutes to trace and compile at n = 6.
+    ops = kernel_backend(y0.q.shape[1])
+    uc = make_context(problem, gains, ops, M_c_inv)
+    field = (KERNELS if ops is COMPONENT else FIELDS)[controller]
     metrics = DEFAULT_METRICS
     dtype = y0.q.dtype
     dt = jnp.asarray(dt, dtype)
@@ -95,7 +100,7 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
             jnp.isnan(smp.rate_max))
     Mc_ok = jnp.all(jnp.isfinite(M_c_inv))
 
-    Y0 = state_to_lists(y0)
+    Y0 = ops.loop_state(y0)
     t0 = jnp.zeros((), dtype)
     if smp is None:
         tau0 = field(t0, Y0, uc)[1]["tau"]
@@ -103,10 +108,10 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     else:
         # The actuator's output before the first sample is zero (docs/sampled.md).
         mem0 = (jnp.zeros_like(y0.q),)
-        tau0 = split(mem0[0])
+        tau0 = ops.untile(ops.from_array(mem0[0]))
         k = smp.k if isinstance(smp.k, int) else jnp.asarray(smp.k, jnp.int32)
         Ts = dt / (k if isinstance(k, int) else k.astype(dtype))
-    obs0 = observe(uc, t0, Y0, tau0)
+    obs0 = observe(uc, t0, Y0, tau0, ops)
     n_rec = n_steps // record.every if record else 0
 
     def continuous_step(m, t, Y, mem):
@@ -124,12 +129,12 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
         def one(i, carry):
             Y_, tau_last, _, ok, n_sat = carry
             Y_, tau_out, aux = sample_step(uc, smp, t + i.astype(dtype) * Ts, Y_, tau_last,
-                                           (m - 1) * k + i, Ts, substeps)
+                                           (m - 1) * k + i, Ts, substeps, ops)
             return Y_, tau_out, aux["tau"], ok & aux["M_ok"], n_sat + aux["sat"]
         Y_new, tau_last, tau, ok, n_sat = jax.lax.fori_loop(
             0, k, one, (Y, mem[0], mem[0], jnp.array(True), jnp.zeros((), dtype)))
         kk = k if isinstance(k, int) else k.astype(dtype)
-        return Y_new, (tau_last,), split(tau), ok, n_sat / kk
+        return Y_new, (tau_last,), ops.untile(ops.from_array(tau)), ok, n_sat / kk
 
     step = continuous_step if smp is None else sampled_step
 
@@ -141,7 +146,7 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
         t1 = t + dt
         guard, Y_keep = guard.step(Y, Y_new, t1, cap)
         mem_keep = jax.tree_util.tree_map(lambda a, b: jnp.where(guard.alive, a, b), mem_new, mem)
-        obs = observe(uc, t1, Y_keep, tau)
+        obs = observe(uc, t1, Y_keep, tau, ops)
         ms = metrics.update(ms, obs, StepInfo(t=t1, dt=dt, T=T, thr=thresholds, M_ok=M_ok,
                                               sat=sat))
         if record:
@@ -165,15 +170,27 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
         bin_body, ((Y0, mem0), metrics.init(obs0), Guard.init(dtype), rec0),
         (jnp.arange(N_ENV), jnp.asarray(lo), jnp.asarray(hi)))
     result = classify(metrics.finalize(ms), guard, env, T, thresholds, Mc_ok, input_ok)
-    return result, (_trajectory(problem, y0, tau0, rec, dt, record, n_rec) if record else None)
+    return result, (_trajectory(problem, y0, tau0, rec, dt, record, n_rec, ops) if record
+                    else None)
 
 
-def _trajectory(problem, y0, tau0, rec, dt, record: Record, n_rec: int) -> dict:
+def kernel_backend(n: int):
+    """The backend :func:`simulate` integrates with for n joints per robot: the component
+    kernel up to COMPONENT_MAX_N, the array form above (docs/equations.md, "One definition,
+    two backends")."""
+    return COMPONENT if n <= COMPONENT_MAX_N else ARRAY
+
+
+def _trajectory(problem, y0, tau0, rec, dt, record: Record, n_rec: int, ops=COMPONENT) -> dict:
     """The recorded samples (the spare row dropped) with the initial state prepended."""
     Ys, taus = jax.tree_util.tree_map(lambda a: a[:n_rec], rec)
-    # Each recorded component has the sample axis first; stacking puts it last: move it first.
-    ys = State(*(jnp.moveaxis(stack(b), -1, 0) for b in Ys))
-    taus = jnp.moveaxis(stack(taus), -1, 0)
+    if ops is COMPONENT:
+        # Each recorded component has the sample axis first; stacking puts it last: move it
+        # first.
+        ys = State(*(jnp.moveaxis(stack(b), -1, 0) for b in Ys))
+        taus = jnp.moveaxis(stack(taus), -1, 0)
+    else:
+        ys = Ys
     t_rec = jnp.arange(n_rec + 1, dtype=y0.q.dtype) * (dt * record.every)
     cat = lambda a0, a: jnp.concatenate([a0[None], a], axis=0)
     q_d = jax.vmap(lambda t: problem.trajectory.evaluate(t)[0])(t_rec)

@@ -3,6 +3,8 @@
 array form, for random states, gains, p in {2, 3}, mismatched models, friction,
 disturbances, the n = 4 serial chain (Cholesky path), both controllers. The backends differ
 only in how they contract and sum (einsum vs unrolled sums in a fixed order)."""
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -151,3 +153,47 @@ def test_static_frictionless_and_structural_zeros_change_nothing():
     np.testing.assert_array_equal(np.asarray(jnp.stack([jnp.stack([jnp.stack([zero(v) for v in r]) for r in m]) for m in G])),
                                   np.asarray(T.Gamma))
     np.testing.assert_array_equal(np.asarray(jnp.stack(gg)), np.asarray(T.g))
+
+
+#: simulate on the array form vs the component kernel over 100 output steps of a realistic run:
+#: the per-step round-off differences (FORM_RTOL) accumulate through a contracting closed loop;
+#: measured 5e-16 relative over 200 steps, bound with a margin for other CPUs.
+SIM_FORM_RTOL = 1e-11
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sampled", [False, True], ids=["continuous", "sampled"])
+def test_simulate_on_the_array_form_equals_the_component_kernel(monkeypatch, sampled):
+    """simulate integrates the array form for robots of more than COMPONENT_MAX_N joints
+    (docs/equations.md, "One definition, two backends"): forced onto a 2-joint team, it gives
+    the component kernel's trajectory and metrics to round-off, in the continuous and in the
+    sampled-data loop (noise, quantization, saturation, ROS2 plant step, friction)."""
+    from jaxsync import simulate as S
+    from jaxsync.backend import ARRAY
+    from jaxsync.build import build
+    from jaxsync.config import load_run_config
+
+    over = ["simulation.T=0.2", "verdict.window=0.05", "simulation.record_every=1"]
+    if sampled:
+        over += ["controller.sample_time=0.001", "simulation.dt=0.002", "simulation.T=0.2",
+                 "measurement.noise_std=1e-4", "measurement.encoder_counts=65536",
+                 "actuator.tau_max=[[20.0, 5.0], [20.0, 5.0]]"]
+    root = Path(__file__).resolve().parents[1]
+    b = build(load_run_config(root / "configs" / "pelican_pair.yaml", over))
+    out = {}
+    for be in (COMPONENT, ARRAY):
+        monkeypatch.setattr(S, "kernel_backend", lambda n, be=be: be)
+
+        def run(problem, gains, y0, dt, thr, substeps):   # a fresh function: no shared trace
+            return S.simulate(problem, gains, y0, dt, thr, controller=b.controller,
+                              n_steps=b.n_steps, substeps=substeps, record=S.Record(1))
+        out[be.name] = jax.jit(run)(b.problem, b.gains, b.y0, b.dt, b.thresholds,
+                                    jnp.asarray(b.substeps, jnp.int32))
+    (mc, tc), (ma, ta) = out["component"], out["array"]
+    assert int(mc.status) == int(ma.status)
+    for k in ("q", "q_dot", "q_hat", "v_hat", "tau"):
+        np.testing.assert_allclose(np.asarray(ta[k]), np.asarray(tc[k]), rtol=0,
+                                   atol=SIM_FORM_RTOL * float(np.max(np.abs(np.asarray(tc[k])))))
+    for name in ("final_e", "peak_e", "final_e_pair", "final_z", "peak_tau", "ultimate_bound"):
+        np.testing.assert_allclose(np.asarray(getattr(ma, name)), np.asarray(getattr(mc, name)),
+                                   rtol=SIM_FORM_RTOL, atol=1e-300)
