@@ -47,7 +47,14 @@ def measure(q, smp, j):
     if smp.noisy:
         key = jax.random.fold_in(jax.random.fold_in(smp.key, smp.run), j)
         y = y + smp.noise_std * jax.random.normal(key, q.shape, q.dtype)
-    if smp.quantized:
+    if smp.quantized and smp.straight_through:
+        # the optimiser's path only (docs/gradients.md): the forward value is the rounded
+        # reading (up to the rounding of y + (r - y)), the derivative that of y, because
+        # round() has derivative 0 almost everywhere and would hide the gains' effect
+        on = smp.enc_step > 0
+        step = jnp.where(on, smp.enc_step, 1.0)
+        y = jnp.where(on, y + jax.lax.stop_gradient(step * jnp.round(y / step) - y), y)
+    elif smp.quantized:
         on = smp.enc_step > 0
         step = jnp.where(on, smp.enc_step, 1.0)
         y = jnp.where(on, step * jnp.round(y / step), y)
@@ -162,7 +169,8 @@ def sample_step(c, smp, t, Y, tau_last, j, Ts, n_sub):
     one gain set, on the component backend. Y: the kernel state (q, q_dot, q_hat, v_hat) of
     p x n lists; tau_last (p, n) array: the actuator's previous output; j: the global sample
     index (noise); n_sub: plant steps per sample (int or traced int). Returns (Y, tau_out,
-    aux) with aux = dict(tau=(p, n) torque applied over the sample, M_ok, sat=() 0/1)."""
+    aux) with aux = dict(tau=(p, n) torque applied over the sample, M_ok, sat=() 0/1, y=(p, n)
+    the reading, tau_cmd=(p, n) the controller's command before the actuator limits)."""
     ops = COMPONENT
     v = ContextView(ops, c)
     q, q_dot, q_hat, v_hat = ops.state_in(Y)
@@ -187,7 +195,8 @@ def sample_step(c, smp, t, Y, tau_last, j, Ts, n_sub):
 
     q1, qd1, M_ok = jax.lax.fori_loop(1, n_sub, more, (ops.untile(q1), ops.untile(qd1), M_ok))
     Y1 = (q1, qd1, ops.untile(q_hat1), ops.untile(v_hat1))
-    return Y1, tau_out, dict(tau=tau_app, M_ok=M_ok, sat=sat.astype(Ts.dtype), y=y_arr)
+    return Y1, tau_out, dict(tau=tau_app, M_ok=M_ok, sat=sat.astype(Ts.dtype), y=y_arr,
+                             tau_cmd=stack(ops.untile(tau_cmd)))
 
 
 def euler_observer_stable(Ts, mu1, mu2):

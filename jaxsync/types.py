@@ -131,6 +131,10 @@ class Sampling:
     quantized: bool = static_field(default=False)
     saturated: bool = static_field(default=False)
     rate_limited: bool = static_field(default=False)
+    #: the gradient optimiser's switch (jaxsync/optimize, docs/gradients.md): quantization by a
+    #: straight-through surrogate (forward value the rounded reading, gradient that of the
+    #: unrounded one). False everywhere else: run and sweep never set it.
+    straight_through: bool = static_field(default=False)
 
 
 @pytree_dataclass
