@@ -19,10 +19,11 @@ import jax.numpy as jnp
 
 __all__ = ["value_and_grad", "FORWARD_MAX_PARAMS", "MODES", "resolve_mode"]
 
-#: auto uses forward mode up to this many free parameters. Chosen from
-#: benchmarks/optimize_step.py (64 runs x 5 s at 1 ms, sampled loop; benchmarks/README.md):
-#: forward mode's cost grows with k, reverse mode's does not; see the README table.
-FORWARD_MAX_PARAMS = 4
+#: auto uses forward mode up to this many free parameters. From benchmarks/optimize_step.py
+#: (64 runs x 5 s at 1 ms, sampled loop, a loaded 2-core CPU; benchmarks/README.md): at k = 2
+#: forward took 34.3 s, reverse 39.0 s; k = 4 and 8 were not measured in time, and forward
+#: mode's cost grows with k while reverse mode's does not, so auto goes reverse above 2.
+FORWARD_MAX_PARAMS = 2
 
 MODES = ("forward", "reverse", "auto")
 
