@@ -31,11 +31,14 @@ WEIGHTS = Weights(ise_e=1.0, ise_pair=1.0, itae=10.0, effort=1e-5, saturation=1.
                   observer=1.0, velocity=1e-3, ultimate=1.0, window=0.05)
 B = 4
 
-#: central finite differences vs AD, relative to the gradient's largest entry: the FD step
-#: DU = 1e-4 in u leaves a truncation error ~ DU^2 |f'''| / 6 ~ 1e-9 relative and a round-off
-#: error ~ 1e-16 |f| / DU ~ 1e-12; 1e-5 is the requirement of the objective's docs.
+#: central finite differences vs AD, relative to the gradient's largest entry (1e-5 is the
+#: requirement of the objective's docs). The FD step DU = 1e-5 in u: the sampled loop's friction
+#: tanh(50 q_dot) gives the loss large higher derivatives, so the truncation error of larger steps
+#: is not small (measured for d loss / d u_K_p, AD -1.289394e-2: FD -1.2651e-2 at DU = 1e-3,
+#: -1.28865e-2 at 1e-4 (5.8e-4 off), -1.289387e-2 at 1e-5 (5e-6 off)); round-off ~ 1e-16 |f| / DU
+#: ~ 1e-12 relative.
 FD_RTOL = 1e-5
-DU = 1e-4
+DU = 1e-5
 #: forward vs reverse mode: the same derivative computed in a different order (a scan of 200
 #: steps, sums in another order): round-off, observed ~1e-14 relative.
 FWD_REV_RTOL = 1e-10

@@ -6,8 +6,8 @@ which reverse-mode AD cannot differentiate) and online metrics built for verdict
 ``lax.scan`` over the output steps with static length, split into blocks that are each under
 ``jax.checkpoint`` (reverse mode stores the state once per block and recomputes inside it:
 memory ~ (n_steps / block + block) states instead of n_steps), and it calls the SAME step
-functions: ``integrate.rk4_step`` with ``closed_loop.KERNELS[controller]`` for the continuous
-loop (14)-(16), (19), (47), ``sampled.sample_step`` for the sampled-data loop
+functions, on the array form of the closed loop: ``integrate.rk4_step`` with
+``closed_loop.FIELDS[controller]`` for the continuous loop (14)-(16), (19), (47), ``sampled.sample_step`` for the sampled-data loop
 (docs/sampled.md), ``metrics.observe`` for the errors and ``metrics.Guard`` for blow-ups.
 
 Costs per run r (Weights), integrated per output step dt by the RECTANGLE rule at the step's
@@ -60,13 +60,12 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..backend import COMPONENT, split, stack
-from ..closed_loop import KERNELS, make_context
+from ..backend import ARRAY, stack
+from ..closed_loop import FIELDS, make_context
 from ..coupling import coupling_matrix_inverse
 from ..integrate import rk4_step
 from ..metrics import Guard, observe
 from ..sampled import sample_step
-from ..simulate import state_to_lists
 from ..types import State, pytree_dataclass
 from .params import Parametrisation, gains_from_x
 
@@ -138,14 +137,19 @@ def rollout_terms(problem, gains, y0: State, dt: float, cap, *, controller: str,
     (the final window in output steps). The sampled loop's samples per output step is
     int(problem.sampling.k)."""
     M_c_inv = coupling_matrix_inverse(gains.K)
-    uc = make_context(problem, gains, COMPONENT, M_c_inv)
-    field = KERNELS[controller]
+    # The array form of the closed loop (docs/equations.md, "One definition, two backends"),
+    # not the component kernel simulate runs for small robots: the same equations, equal to
+    # round-off, but the derivative of the unrolled kernel (its JVP / VJP, the checkpoint
+    # recomputation) compiled for 6 (forward) and 15 (reverse) minutes on 2 CPU cores.
+    ops = ARRAY
+    uc = make_context(problem, gains, ops, M_c_inv)
+    field = FIELDS[controller]
     dtype = y0.q.dtype
     dt = jnp.asarray(dt, dtype)
     h = dt / substeps
     cap = jnp.asarray(cap, dtype)
     smp = problem.sampling
-    Y0 = state_to_lists(y0)
+    Y0 = ops.loop_state(y0)
     zero = jnp.zeros((), dtype)
     if smp is None:
         mem0 = ()
@@ -169,7 +173,7 @@ def rollout_terms(problem, gains, y0: State, dt: float, cap, *, controller: str,
         def one(i, carry):
             Y_, tau_last, _, eff, sat = carry
             Y_, tau_out, aux = sample_step(uc, smp, t + i.astype(dtype) * Ts, Y_, tau_last,
-                                           (m - 1) * k + i, Ts, substeps)
+                                           (m - 1) * k + i, Ts, substeps, ops)
             tau = aux["tau"]
             eff = eff + Ts * jnp.sum(tau * tau)
             if smp.saturated:
@@ -181,7 +185,7 @@ def rollout_terms(problem, gains, y0: State, dt: float, cap, *, controller: str,
             Y_new, tau_last, tau, eff, sat = one(jnp.zeros((), jnp.int32), carry)
         else:
             Y_new, tau_last, tau, eff, sat = jax.lax.fori_loop(0, k, one, carry)
-        return Y_new, (tau_last,), split(tau), dict(effort=eff, saturation=sat)
+        return Y_new, (tau_last,), tau, dict(effort=eff, saturation=sat)
 
     step = continuous_step if smp is None else sampled_step
 
@@ -193,7 +197,7 @@ def rollout_terms(problem, gains, y0: State, dt: float, cap, *, controller: str,
         t1 = t + dt
         guard, Y_keep = guard.step(Y, Y_new, t1, cap)
         mem_keep = jax.tree_util.tree_map(lambda a, b: jnp.where(guard.alive, a, b), mem_new, mem)
-        obs = observe(uc, t1, Y_keep, tau)
+        obs = observe(uc, t1, Y_keep, tau, ops)
         e2, ep2 = jnp.sum(obs["e2"]), jnp.sum(obs["e_pair2"])
         E2 = e2 + ep2
         in_window = m > n_steps - window_steps
