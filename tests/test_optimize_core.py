@@ -7,7 +7,9 @@ Problems: configs/pelican_pair.yaml, 0.2 s at dt = 1 ms (200 output steps); the 
 loop without friction (one RK4 step per dt) and the sampled loop at Ts = 1 ms with friction
 (ROS2 x 2), measurement noise on, no quantization or saturation (the smooth objective). One
 loss function per loop (module fixtures), batches of B = 4 runs throughout (one compile each
-for the loss, the forward and the reverse gradient).
+for the loss, the forward and the reverse gradient). The gradient programs take minutes to
+compile on a 2-core CPU (the unrolled component kernel, differentiated), so the tests that
+compile them are marked slow; the persistent compilation cache makes reruns fast.
 """
 import math
 
@@ -88,6 +90,7 @@ def _close(a, b, rtol):
     return np.max(np.abs(a - b)) <= rtol * np.max(np.abs(b))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("loop", ["cont", "sampled"])
 def test_gradients_match_central_differences(loop, request):
     """Forward- and reverse-mode gradients of the smooth objective equal central finite
@@ -110,6 +113,7 @@ def test_gradients_match_central_differences(loop, request):
     assert _close(g_f, g_r, FWD_REV_RTOL), (g_f, g_r)
 
 
+@pytest.mark.slow
 def test_check_grads_continuous(cont):
     """jax.test_util.check_grads (fwd and rev, order 1) on the continuous loop's loss:
     jvp/vjp along random directions against its own finite differences (eps 1e-4,
@@ -119,6 +123,7 @@ def test_check_grads_continuous(cont):
                 eps=DU)
 
 
+@pytest.mark.slow
 def test_common_random_numbers_deterministic(sampled):
     """A fixed batch gives the same loss twice (a deterministic sample average); another
     noise run index changes it (the noise is really there)."""
@@ -135,6 +140,7 @@ def _rows(batch, idx):
                  run=batch.run[np.asarray(idx)])
 
 
+@pytest.mark.slow
 def test_diverging_run_gradient_is_that_of_the_batch_without_it(cont):
     """Rows 2 and 3 get a huge velocity error (q_dot + 1e4 rad/s: RK4 at 1 ms is unstable
     there): they hit the guard (alive False), the loss and both gradients are finite and equal
