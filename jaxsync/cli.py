@@ -28,7 +28,7 @@ DESCRIPTION = ("jaxsync: batch simulation of cooperative robot synchronization w
                "state feedback (observer-based controller, Theorem 3 gain bounds). Commands: "
                "run one configuration, check its gains against Theorem 3 (bounds), sweep gain "
                "sets x initial conditions into convergence maps (sweep), estimate critical "
-               "radii (radius), redraw figures (plot).")
+               "radii (radius), redraw figures (plot), optimise gains (optimize).")
 
 #: largest --chunk-size (the sweep file's engine.chunk_size has the same bound).
 MAX_CHUNK_SIZE = 2**24
@@ -177,11 +177,50 @@ def _num(v, fmt: str) -> str:
     return format(x, fmt) if math.isfinite(x) else str(x)
 
 
+def _set_file_overrides(path, sweep: bool = False) -> list:
+    """The overrides of ``--set-file FILE``: a YAML mapping of dotted run-config keys (e.g. the
+    gains.yaml of jaxsync optimize) -> value. For run/bounds each entry is an override tuple
+    (key, value, file:line), validated like a command-line override and reported at its line;
+    for a sweep (radius, threshold) each becomes ``set.KEY=VALUE`` (it applies to the base)."""
+    import json
+    from . import _yaml
+    from .config import ConfigError
+    from .schema import describe, key_location
+    _check_regular_file(path, "--set-file")
+    try:
+        raw = _yaml.load_file(path, require_mapping=True)
+    except _yaml.YAMLInputError as e:
+        raise ConfigError(e.problem, location=e.location) from None
+    out = []
+    for k, v in raw.items():
+        loc = key_location(raw, k, path)
+        if not isinstance(k, str) or not k.strip() or any(not s for s in k.split(".")):
+            raise ConfigError(f"--set-file: key {k!r} is not a dotted key path (e.g. gains.mu1)",
+                              location=loc)
+        if sweep:
+            try:
+                text = json.dumps(v, allow_nan=False)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{k}: --set-file value {describe(v)} is not plain data",
+                                  key=k, location=loc) from None
+            out.append(f"set.{k}={text}")
+        else:
+            out.append((k, v, loc))
+    return out
+
+
+def _with_set_file(args, sweep: bool = False) -> None:
+    """Put --set-file's overrides before the command line's (so those win)."""
+    if getattr(args, "set_file", None):
+        args.overrides = _set_file_overrides(args.set_file, sweep) + list(args.overrides)
+
+
 def cmd_run(args) -> int:
     from .codes import EXIT_OK
     from .runtime import setup_jax
     from .config import dump_yaml, load_run_config
     _check_regular_file(args.config, "config")
+    _with_set_file(args)
     cfg = load_run_config(args.config, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / cfg.name
     if (out / "summary.json").exists() and not args.overwrite:
@@ -192,7 +231,8 @@ def cmd_run(args) -> int:
     from .runner import run_to_folder
     written = []
     s = run_to_folder(cfg, out, dump_yaml(cfg), figure=not args.no_figure, written=written,
-                      overrides=args.overrides)
+                      overrides=[o if isinstance(o, str) else f"{o[0]}={o[1]}"
+                                 for o in args.overrides])
     integ = s["integration"]
     print(f"{cfg.name}: {s['verdict']}  (status {s['status']})")
     for k, v in s["errors"].items():
@@ -299,6 +339,7 @@ def cmd_sweep(args) -> int:
     from .sweep import spec as S
     distributed = _check_distributed_args(args)
     _check_regular_file(args.sweep, "sweep file")
+    _with_set_file(args, sweep=True)
     cfg = S.load_sweep_config(args.sweep, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / cfg.name
     args._folder = out          # an interruption from here on names it if it exists
@@ -362,6 +403,7 @@ def cmd_radius(args) -> int:
     if args.r_min is not None and args.r_max is not None and not args.r_min < args.r_max:
         raise CliError(f"--r-min {args.r_min:g} must be below --r-max {args.r_max:g}")
     _check_regular_file(args.sweep, "sweep file")
+    _with_set_file(args, sweep=True)
     cfg = load_sweep_config(args.sweep, args.overrides)
     check_radius_size(cfg, args.allow_large, args.max_points)
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.name}_radius"
@@ -452,6 +494,7 @@ def cmd_threshold(args) -> int:
     if args.lo is not None and args.hi is not None and not args.lo < args.hi:
         raise CliError(f"--lo {args.lo:g} must be below --hi {args.hi:g}")
     _check_regular_file(args.sweep, "sweep file")
+    _with_set_file(args, sweep=True)
     cfg = load_sweep_config(args.sweep, args.overrides)
     from .sweep.threshold import _other_config, bracket_for, resolve_gain
     gpath = resolve_gain(args.gain)
@@ -498,6 +541,38 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def cmd_optimize(args) -> int:
+    """jaxsync optimize FILE -o OUT: free, certified, random-search and validation phases
+    (docs/optimize.md); rerun the same command to resume an interrupted run."""
+    from .codes import EXIT_INTERRUPTED, EXIT_OK, EXIT_STALLED
+    from .runtime import setup_jax
+    from .optimize.spec import load_optimize_config
+    _check_regular_file(args.file, "optimize file")
+    cfg = load_optimize_config(args.file, args.overrides)
+    out = Path(args.out) if args.out else Path("runs") / cfg.name
+    args._folder = out
+    if (out / "summary.json").exists() and not (args.overwrite or args.resume_done):
+        raise CliError(f"output folder {out} already holds a finished optimisation; pass "
+                       f"--overwrite to replace it or -o to choose another folder")
+    _early_signal_check()
+    _probe_writable(out)
+    setup_jax()
+    _early_signal_check()
+    from .optimize.run import StalledError, run_optimize, validation_table
+    written = []
+    try:
+        code, s = run_optimize(cfg, out, overwrite=args.overwrite, figure=not args.no_figure,
+                               written=written)
+    except StalledError as exc:
+        raise CliError(f"jaxsync optimize: {exc}", EXIT_STALLED) from None
+    if code in EXIT_INTERRUPTED:
+        print(_interrupt_line(args, code - 128), file=sys.stderr, flush=True)
+        return code
+    print(validation_table(s["validation"]))
+    print(f"  wrote {out}/ ({', '.join(written)})")
+    return EXIT_OK
+
+
 def make_parser():
     from .codes import HEATMAP_COLORS, THM3_VARIANTS
     chunk = _int_opt(1, MAX_CHUNK_SIZE)
@@ -517,6 +592,9 @@ def make_parser():
     r.add_argument("--overwrite", action="store_true", help="replace a finished run in the folder")
     r.add_argument("--no-figure", action="store_true",
                    help="write no figure.png/pdf (only the config, trajectory and summary)")
+    r.add_argument("--set-file", metavar="FILE", default=None,
+                   help="a YAML mapping of dotted keys applied like overrides (before the "
+                        "command line's), e.g. the gains.yaml of jaxsync optimize")
     r.set_defaults(func=cmd_run)
     b = sub.add_parser("bounds", help="Theorem 3 constants and gain bounds for a configuration")
     b.add_argument("config")
@@ -553,6 +631,9 @@ def make_parser():
     s.add_argument("--shared-grace", type=_float_opt(0.0, MAX_WAIT_S, lo_open=False),
                    default=None, help=argparse.SUPPRESS)
     s.add_argument("--no-plot", action="store_true")
+    s.add_argument("--set-file", metavar="FILE", default=None,
+                   help="a YAML mapping of dotted run-config keys applied to the base (as "
+                        "set.KEY=VALUE overrides), e.g. the gains.yaml of jaxsync optimize")
     s.set_defaults(func=cmd_sweep)
     rd = sub.add_parser("radius", help="critical radius per direction by geometric bisection")
     # Defaults of the bisection: jaxsync/sweep/radius.py (DEFAULT_R_MIN, DEFAULT_R_MAX,
@@ -584,6 +665,8 @@ def make_parser():
                          "(default 2000000)")
     rd.add_argument("--no-plot", action="store_true",
                     help="write radius.nc and the table only, no figures")
+    rd.add_argument("--set-file", metavar="FILE", default=None,
+                    help="a YAML mapping of dotted run-config keys applied to the base")
     rd.set_defaults(func=cmd_radius)
     pl = sub.add_parser("plot", help="redraw the figures of a sweep (results.nc) or a radius "
                                      "study (radius.nc) from its output folder",
@@ -656,7 +739,29 @@ def make_parser():
     th.add_argument("--max-points", type=points, default=2_000_000,
                     help="most runs per round (gain points x ICs) without --allow-large")
     th.add_argument("--no-plot", action="store_true", help="write threshold.nc and the table only")
+    th.add_argument("--set-file", metavar="FILE", default=None,
+                    help="a YAML mapping of dotted run-config keys applied to the base")
     th.set_defaults(func=cmd_threshold)
+    op = sub.add_parser("optimize", help="optimise gains by differentiable simulation (optax), "
+                                         "with a certified phase, a random-search baseline and "
+                                         "held-out validation",
+                        description="Optimise the free gains of an optimize file "
+                                    "(docs/optimize.md): free optax steps, then (optionally) "
+                                    "steps that keep the Theorem 3 margin >= 0, a random search "
+                                    "with the same number of simulated trajectories, and a "
+                                    "validation on held-out ICs and noise runs. Writes "
+                                    "gains.yaml (for jaxsync run --set-file), summary.json and "
+                                    "figures; the state is saved after every step and the "
+                                    "same command resumes an interrupted run. Exit 4: too many "
+                                    "consecutive non-finite steps.")
+    op.add_argument("file", help="optimize file (YAML), e.g. configs/optimize_pelican.yaml")
+    op.add_argument("overrides", nargs="*", help="a.b=value overrides of the optimize file "
+                                                 "(set.KEY=v for the base)")
+    op.add_argument("-o", "--out", help="output folder (default runs/<name>); rerun to resume")
+    op.add_argument("--overwrite", action="store_true",
+                    help="start afresh, replacing the state and results in the folder")
+    op.add_argument("--no-figure", action="store_true", help="write no figures")
+    op.set_defaults(func=cmd_optimize, resume_done=False)
     ck = sub.add_parser("check", help="check that a sweep/radius/threshold output describes "
                                       "itself (CF units, long_name, decodable flags)")
     ck.add_argument("run_dir", metavar="RUN_DIR",
@@ -675,6 +780,9 @@ def _interrupt_line(args, signum: int) -> str:
     if cmd == "sweep" and folder is not None and Path(folder).is_dir():
         line = (f"jaxsync sweep: interrupted ({name}); the chunks saved in {folder} are kept. "
                 f"Resume with: {again}")
+    elif cmd == "optimize" and folder is not None and Path(folder).is_dir():
+        line = (f"jaxsync optimize: interrupted ({name}); the state after the last step is "
+                f"saved in {folder}/state.npz. Resume with: {again}")
     elif cmd == "radius":
         line = (f"jaxsync radius: interrupted ({name}); a radius study is not resumable, "
                 f"nothing of it was saved. Rerun with: {again}")
@@ -737,7 +845,7 @@ def _main(argv) -> int:
             args.overrides = list(args.overrides) + extra
         _CURRENT["args"] = args
         # run/bounds/plot have no chunk boundary to stop at: a signal stops them at once.
-        signals.set_graceful(args.command in ("sweep", "radius", "threshold"))
+        signals.set_graceful(args.command in ("sweep", "radius", "threshold", "optimize"))
         _early_signal_check()
         from .config import ConfigError
         try:

@@ -18,7 +18,7 @@ import enum
 __all__ = [
     "Status", "STATUS_MEANINGS", "STATUS_GROUPS",
     "EXIT_OK", "EXIT_BUG", "EXIT_INPUT", "EXIT_IO", "EXIT_LOCKED", "EXIT_SIGINT", "EXIT_SIGTERM",
-    "EXIT_INTERRUPTED", "EXIT_MEANINGS",
+    "EXIT_INTERRUPTED", "EXIT_MEANINGS", "EXIT_STALLED",
     "THM3_VARIANTS", "THM3_VARIANT_MEANINGS", "TOPOLOGIES", "CONTROLLERS", "TRAJECTORY_KINDS",
     "OBSERVER_STARTS", "FAMILY_DOF", "ROBOT_FAMILY_NAMES", "SWEEPABLE", "RESULT_FIELDS",
     "HEATMAP_COLORS", "MAX_CONFIRM_SUBSTEPS", "OBSERVER_SCHEMES", "PLANT_INTEGRATORS", "SAMPLED_AXES",
@@ -94,6 +94,7 @@ EXIT_BUG = 1          # an internal error (traceback)
 EXIT_INPUT = 2        # bad input, or a folder that holds another sweep (one line)
 EXIT_IO = 3           # an I/O problem (unwritable folder, disk full)
 EXIT_LOCKED = 75      # another process holds the sweep folder's lock (EX_TEMPFAIL)
+EXIT_STALLED = 4      # jaxsync optimize: max_bad_steps consecutive non-finite steps (state kept)
 EXIT_SIGINT = 130     # stopped by SIGINT (128 + 2), finished work kept
 EXIT_SIGTERM = 143    # stopped by SIGTERM (128 + 15), finished work kept
 #: the exit codes of a run that was interrupted by a signal (and can be resumed)
@@ -105,6 +106,7 @@ EXIT_MEANINGS = {
     EXIT_INPUT: "bad input (one line, no traceback)",
     EXIT_IO: "I/O error (unwritable output, disk full)",
     EXIT_LOCKED: "the output folder is locked by another running sweep",
+    EXIT_STALLED: "jaxsync optimize stopped: too many consecutive non-finite steps (state kept)",
     EXIT_SIGINT: "interrupted (SIGINT); rerun the same command to resume",
     EXIT_SIGTERM: "terminated (SIGTERM); rerun the same command to resume",
 }
