@@ -149,8 +149,9 @@ def test_same_seed_identical_and_resume_is_bitwise(prepared, tmp_path, monkeypat
     # the stable shape of summary.json
     assert set(sa["validation"]) >= {"start", "optimized", "certified", "random_search"}
     assert isinstance(sa["validation"]["optimized"]["loss"], float)
-    assert sa["validation"]["optimized"]["gains"]["gains.K_p"] == [gc["K_p"][-1]] * 0 + \
-        [pytest.approx(v) for v in sa["validation"]["optimized"]["gains"]["gains.K_p"]]
+    import yaml
+    assert yaml.safe_load((tmp_path / "a" / "gains.yaml").read_text()) == \
+        sa["validation"]["optimized"]["gains"]
     # a changed config is refused in that folder (never mixed)
     with pytest.raises(ConfigError):
         from jaxsync.optimize.run import run_optimize
