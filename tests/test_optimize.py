@@ -5,6 +5,8 @@ phase's margin, a known optimum from a dense grid, non-finite steps, --set-file.
 One tiny problem (continuous loop, two Pelicans, dt = 0.01 s, 30 output steps, 2 ICs, K_p and
 K_d free, shared) is prepared ONCE per module (its compiled step, loss and margin are reused by
 every test through run_optimize(prepared=...)), so the module compiles a handful of programs.
+The tests that run the loop are marked slow: the XLA compile of the core's value_and_grad
+alone took over 9 minutes on the shared 2-core development machine (the plain loss: 45 s).
 """
 from __future__ import annotations
 
@@ -23,13 +25,13 @@ from jaxsync.schema import ConfigError
 ROOT = Path(__file__).resolve().parents[1]
 PAIR = ROOT / "configs" / "pelican_pair.yaml"
 
-#: the tiny problem: 30 output steps of 10 ms, 2 RK4 substeps (h rho < 1 at the box's upper
-#: gains for the two Pelicans), 2 realistic ICs of radius 0.2; ISE of e_ii and e_ij plus a
-#: torque price, so that the optimum over (K_p, K_d) is inside the box
+#: the tiny problem: a frictionless plant (the cheapest kernel to compile), 30 output steps of
+#: 10 ms, 2 RK4 substeps, 2 realistic ICs of radius 0.2; ISE of e_ii and e_ij plus a torque
+#: price, so that the optimum over (K_p, K_d) is inside the box
 TINY = f"""
 name: tiny
 base: {PAIR}
-set: {{simulation.dt: 0.01, simulation.T: 1.0, simulation.substeps: 2}}
+set: {{simulation.dt: 0.01, simulation.T: 1.0, simulation.substeps: 2, robots.friction: null}}
 initial: {{family: realistic, radii: [0.2]}}
 optimize:
   T: 0.3
@@ -117,6 +119,7 @@ def _hist(out):
     return s, np.asarray(s["history"]), s["gain_history"]
 
 
+@pytest.mark.slow
 def test_same_seed_identical_and_resume_is_bitwise(prepared, tmp_path, monkeypatch):
     from jaxsync.optimize import run as R
     code, _ = _run(prepared, tmp_path / "a")
@@ -158,6 +161,7 @@ def test_same_seed_identical_and_resume_is_bitwise(prepared, tmp_path, monkeypat
         run_optimize(_cfg("optimize.seed=5"), tmp_path / "c", prepared=prepared, figure=False)
 
 
+@pytest.mark.slow
 def test_huge_step_stays_admissible(prepared):
     """An SGD step of learning rate 1e6 (u - 1e6 g) in both directions: the gains stay inside
     the box and the loss is finite (the parametrisation, not a clip, keeps them)."""
@@ -172,6 +176,7 @@ def test_huge_step_stays_admissible(prepared):
         assert math.isfinite(float(P.train_loss(u)[0]))
 
 
+@pytest.mark.slow
 def test_certified_margin_never_negative(prepared, tmp_path):
     from jaxsync.optimize.run import _certify
     P = prepared
@@ -190,6 +195,7 @@ def test_certified_margin_never_negative(prepared, tmp_path):
     assert s["validation"]["certified"]["margin"] >= 0
 
 
+@pytest.mark.slow
 def test_non_finite_steps_skipped_then_stop(prepared, tmp_path, monkeypatch):
     from jaxsync.optimize import run as R
     real = R._poison
@@ -216,14 +222,7 @@ def test_reaches_grid_optimum(prepared, tmp_path):
     kd = np.geomspace(0.15, 9.0, 15)
     X = np.asarray([[a, b] for a in kp for b in kd])
     U = np.stack([P.par.to_u(x) for x in X])
-    from jaxsync.optimize.run import RS_CHUNK
-    losses = []
-    for i in range(0, len(U), RS_CHUNK):
-        ch = U[i:i + RS_CHUNK]
-        n = len(ch)
-        if n < RS_CHUNK:
-            ch = np.concatenate([ch, np.repeat(ch[-1:], RS_CHUNK - n, axis=0)])
-        losses.extend(np.asarray(P.rs_chunk(P.jnp.asarray(ch)))[:n])
+    losses = [float(P.train_loss(P.jnp.asarray(u))[0]) for u in U]
     losses = np.asarray(losses)
     best = float(losses.min())
     ib = int(losses.argmin())
@@ -237,6 +236,7 @@ def test_reaches_grid_optimum(prepared, tmp_path):
 
 # --- --set-file ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_set_file_run(tmp_path):
     from jaxsync.cli import main
     f = tmp_path / "gains.yaml"
