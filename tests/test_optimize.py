@@ -109,6 +109,42 @@ def prepared():
     return prepare(_cfg())
 
 
+#: the minimum of the cheap stand-in loss (K_p, K_d)
+CHEAP_OPT = (20.0, 2.0)
+
+
+@pytest.fixture(scope="module")
+def cheap():
+    return _make_cheap()
+
+
+def _make_cheap(*overrides):
+    """The tiny problem with the core's loss replaced by a cheap analytic one of the gains,
+    sum (log x - log x*)^2 (the driver's loop, state file, resume, NaN handling, certified
+    bisection and random search are what these tests check; the core's loss has its own tests
+    and compiles for minutes). Nothing of the core's loss is compiled."""
+    import jax
+    import jax.numpy as jnp
+    from jaxsync.runtime import setup_jax
+    setup_jax()
+    from jaxsync.optimize import run as R
+    P = R.prepare(_cfg(*overrides))
+    xs = jnp.log(jnp.asarray(CHEAP_OPT))
+
+    def loss_fn(u, batch):
+        x = P.par.to_x(u)
+        loss = jnp.sum((jnp.log(x) - xs) ** 2) + 0.0 * jnp.sum(batch.run).astype(x.dtype)
+        return loss, dict(n_alive=jnp.asarray(batch.run.shape[0], loss.dtype), x=x)
+
+    def vg(u, batch):
+        (loss, aux), g = jax.value_and_grad(loss_fn, has_aux=True)(u, batch)
+        return (loss, aux), g
+    P.loss_fn, P.vg = loss_fn, vg
+    P.loss_jit = jax.jit(loss_fn)
+    P.step = R._make_step(P)
+    return P
+
+
 def _run(P, out, *overrides, **kw):
     from jaxsync.optimize.run import run_optimize
     return run_optimize(_cfg(*overrides), out, prepared=P, figure=False, **kw)
@@ -119,8 +155,8 @@ def _hist(out):
     return s, np.asarray(s["history"]), s["gain_history"]
 
 
-@pytest.mark.slow
-def test_same_seed_identical_and_resume_is_bitwise(prepared, tmp_path, monkeypatch):
+def test_same_seed_identical_and_resume_is_bitwise(cheap, tmp_path, monkeypatch):
+    prepared = cheap
     from jaxsync.optimize import run as R
     code, _ = _run(prepared, tmp_path / "a")
     assert code == 0
@@ -161,10 +197,10 @@ def test_same_seed_identical_and_resume_is_bitwise(prepared, tmp_path, monkeypat
         run_optimize(_cfg("optimize.seed=5"), tmp_path / "c", prepared=prepared, figure=False)
 
 
-@pytest.mark.slow
-def test_huge_step_stays_admissible(prepared):
+def test_huge_step_stays_admissible(cheap):
     """An SGD step of learning rate 1e6 (u - 1e6 g) in both directions: the gains stay inside
     the box and the loss is finite (the parametrisation, not a clip, keeps them)."""
+    prepared = cheap
     P = prepared
     u0 = P.jnp.asarray(P.u0)
     (loss, aux), g = P.vg(u0, P.train)
@@ -176,14 +212,15 @@ def test_huge_step_stays_admissible(prepared):
         assert math.isfinite(float(P.train_loss(u)[0]))
 
 
-@pytest.mark.slow
-def test_certified_margin_never_negative(prepared, tmp_path):
+def test_certified_margin_never_negative(cheap, tmp_path):
+    prepared = cheap
     from jaxsync.optimize.run import _certify
     P = prepared
     m0 = float(P.margin(P.jnp.asarray(P.u0))[0])
     assert m0 >= 0       # the base gains of configs/pelican_pair.yaml at eta0 = 0.187
-    # a point far outside (K_d at its floor): the bisection returns a feasible point
-    bad = P.jnp.asarray(P.par.to_u(np.asarray([P.x0[0], 0.1000001])))
+    # a point outside (K_d near its ceiling: mu1 = 50.25 is then below mu1* (43)); the
+    # bisection returns a feasible point
+    bad = P.jnp.asarray(P.par.to_u(np.asarray([P.x0[0], 9.99])))
     assert float(P.margin(bad)[0]) < 0
     u, m = _certify(P, P.jnp.asarray(P.u0), bad)
     assert m >= 0 and float(P.margin(u)[0]) >= 0
@@ -195,8 +232,8 @@ def test_certified_margin_never_negative(prepared, tmp_path):
     assert s["validation"]["certified"]["margin"] >= 0
 
 
-@pytest.mark.slow
-def test_non_finite_steps_skipped_then_stop(prepared, tmp_path, monkeypatch):
+def test_non_finite_steps_skipped_then_stop(cheap, tmp_path, monkeypatch):
+    prepared = cheap
     from jaxsync.optimize import run as R
     real = R._poison
     monkeypatch.setattr(R, "_poison", lambda ph, k, loss, g: (float("nan"), g) if k == 1
@@ -262,3 +299,19 @@ def test_set_file_errors_one_line(tmp_path, capsys):
                  "-o", str(tmp_path / "s")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err and "mu3" in err, err
+
+
+def test_cheap_optimum_and_random_search(tmp_path):
+    """Adam (100 steps, cosine schedule) reaches the cheap loss's minimum CHEAP_OPT within
+    GRID_RTOL of the best point of a 15 x 15 log grid; the random search gets the free phase's
+    budget."""
+    ovs = ("optimize.steps=100", "optimize.schedule=cosine", "optimize.final_lr_fraction=0.01")
+    P = _make_cheap(*ovs)
+    kp, kd = np.geomspace(1.5, 90.0, 15), np.geomspace(0.15, 9.0, 15)
+    best = min(float(P.train_loss(P.jnp.asarray(P.par.to_u(np.asarray([a, b]))))[0])
+               for a in kp for b in kd)
+    code, s = _run(P, tmp_path, *ovs, "optimize.random_search=true")
+    assert code == 0
+    final = float(P.train_loss(P.jnp.asarray(np.load(tmp_path / "state.npz")["u_free"]))[0])
+    assert final <= best * (1 + GRID_RTOL), (final, best)
+    assert s["validation"]["random_search"]["n_simulations"] == 100 * P.B

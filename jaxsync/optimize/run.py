@@ -33,15 +33,13 @@ from ..schema import ConfigError
 from .spec import OptimizeConfig, optimize_fingerprint
 
 __all__ = ["StalledError", "run_optimize", "prepare", "gains_overrides", "VAL_RUN_OFFSET",
-           "BISECT_ITERS", "RS_CHUNK", "STATE_FILE", "STATE_VERSION"]
+           "BISECT_ITERS", "STATE_FILE", "STATE_VERSION"]
 
 #: noise run indices of the held-out batch start here (the training batch uses 0..B-1)
 VAL_RUN_OFFSET = 1 << 20
 #: bisection steps on the segment old -> new in u space (certified phase): the feasible point
 #: found is within 2^-40 of the segment's length of the margin's zero
 BISECT_ITERS = 40
-#: gain sets per compiled call of the random search (one shape, one compile)
-RS_CHUNK = 4
 STATE_FILE = "state.npz"
 #: bumped when the state file's layout changes (an older one is refused, never misread)
 STATE_VERSION = 1
@@ -154,13 +152,12 @@ def prepare(cfg: OptimizeConfig) -> Prepared:
         return B.theorem3_margin(bc, dict(K_p=g.K_p, K_d=g.K_d, mu1=g.mu1, mu2=g.mu2, K=g.K),
                                  eta0=cs.eta0, variant=cs.variant)
     P.margin = jax.jit(margin)
-    P.train_loss = jax.jit(lambda u: loss_fn(u, P.train))
-    P.val_loss = jax.jit(lambda u: loss_fn(u, P.val)[0])
+    # one compiled loss for every batch of a shape (training, validation, random search, a
+    # grid): the batch is an argument, not a constant folded into the program
+    P.loss_jit = jax.jit(loss_fn)
+    P.train_loss = lambda u: P.loss_jit(u, P.train)
+    P.val_loss = lambda u: P.loss_jit(u, P.val)[0]
     P.step = _make_step(P)
-
-    def rs_chunk(U):
-        return jax.lax.map(lambda u: loss_fn(u, P.train)[0], U)
-    P.rs_chunk = jax.jit(rs_chunk)
     P.jnp = jnp
     return P
 
@@ -195,18 +192,22 @@ def _make_step(P):
     lbfgs = P.cfg.opt.optimizer == "lbfgs"
     vf = _value_fn(P) if lbfgs else None
 
-    def step(u, state):
-        (loss, aux), g = P.vg(u, P.train)
-        if lbfgs:
-            upd, new = P.opt.update(g, state, u, value=loss, grad=g, value_fn=vf)
-            n_ls = optax.tree_utils.tree_get(new, "num_linesearch_steps")
-        else:
-            upd, new = P.opt.update(g, state, u)
-            n_ls = jnp.zeros((), jnp.int32)
-        u_new = optax.apply_updates(u, upd)
+    def step(u, state, batch):
+        (loss, aux), g = P.vg(u, batch)
+        # optax mixes its int32 step count with floats (bias correction, schedules): standard
+        # promotion for the optimizer's own arithmetic, whatever the caller's setting
+        with jax.numpy_dtype_promotion("standard"):
+            if lbfgs:
+                upd, new = P.opt.update(g, state, u, value=loss, grad=g, value_fn=vf)
+                n_ls = optax.tree_utils.tree_get(new, "num_linesearch_steps")
+            else:
+                upd, new = P.opt.update(g, state, u)
+                n_ls = jnp.zeros((), jnp.int32)
+            u_new = optax.apply_updates(u, upd)
         alive = aux["n_alive"] / jnp.asarray(P.B, loss.dtype)
         return loss, alive, g, u_new, new, n_ls
-    return jax.jit(step)
+    jstep = jax.jit(step)
+    return lambda u, state: jstep(u, state, P.train)
 
 
 # --------------------------------------------------------------------------- state file
@@ -371,18 +372,14 @@ def _certify(P, u_old, u_new):
 
 def _random_search(P, st, state_path: Path, stop, prefix: str):
     """Gain sets log-uniform in the box (hi = inf: up to RS_INF_FACTOR x the start value), as
-    many as the free phase's simulated trajectories / batch size, in chunks of RS_CHUNK."""
+    many as the free phase's simulated trajectories / batch size, one at a time through the
+    same compiled loss as the validation."""
     n_sets = max(1, st["n_sims"] // P.B)
     X = rs_points(P, n_sets)
     U = np.stack([np.asarray(P.par.to_u(x), np.float64) for x in X])
     done = len(st["rs_losses"])
     while done < n_sets:
-        chunk = U[done:done + RS_CHUNK]
-        pad = RS_CHUNK - len(chunk)
-        if pad:
-            chunk = np.concatenate([chunk, np.repeat(chunk[-1:], pad, axis=0)])
-        ls = np.asarray(P.rs_chunk(P.jnp.asarray(chunk)))[:RS_CHUNK - pad]
-        st["rs_losses"].extend(float(v) for v in ls)
+        st["rs_losses"].append(float(P.train_loss(P.jnp.asarray(U[done]))[0]))
         done = len(st["rs_losses"])
         finite = [v for v in st["rs_losses"] if math.isfinite(v)]
         _log(f"{prefix}[random] {done}/{n_sets} gain sets, best loss "
