@@ -43,7 +43,7 @@ optimize:
   schedule: cosine
   final_lr_fraction: 0.1
   steps: 25
-  gradient: auto
+  gradient: forward     # 3 parameters: forward mode compiles in minutes, reverse in far more (benchmarks/README.md)
   max_bad_steps: 5
   certified: {enabled: false, variant: printed, eta0: null}
   validation: {ics: 8, seed: 1}
