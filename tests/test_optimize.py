@@ -232,6 +232,28 @@ def test_certified_margin_never_negative(cheap, tmp_path):
     assert s["validation"]["certified"]["margin"] >= 0
 
 
+def test_certified_step_slides_along_the_boundary(cheap):
+    """From a point ON the Theorem 3 boundary, a step with an outward and a tangential part
+    moves along the boundary (by at least half its tangential part) and stays certified; a
+    bisection along the step itself would stall there."""
+    from jaxsync.optimize.run import _certify
+    P = cheap
+    u0 = np.asarray(P.u0, dtype=float)
+    bad = np.asarray(P.par.to_u(np.asarray([P.x0[0], 9.99])), dtype=float)
+    lo, hi = 0.0, 1.0                       # the boundary between u0 (inside) and bad (outside)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if float(P.margin(P.jnp.asarray(u0 + mid * (bad - u0)))[0]) >= 0 \
+            else (lo, mid)
+    u_b = u0 + lo * (bad - u0)
+    n = np.asarray(P.margin_grad(P.jnp.asarray(u_b)), dtype=float)
+    t = np.array([-n[1], n[0]]) / np.linalg.norm(n)       # the boundary's tangent (2 gains)
+    step = 0.05 * t - 0.05 * n / np.linalg.norm(n)         # along it and outwards
+    u, m = _certify(P, P.jnp.asarray(u_b), P.jnp.asarray(u_b + step))
+    assert m >= 0 and float(P.margin(u)[0]) >= 0
+    assert np.linalg.norm(np.asarray(u) - u_b) >= 0.5 * 0.05
+
+
 def test_non_finite_steps_skipped_then_stop(cheap, tmp_path, monkeypatch):
     prepared = cheap
     from jaxsync.optimize import run as R

@@ -152,6 +152,8 @@ def prepare(cfg: OptimizeConfig) -> Prepared:
         return B.theorem3_margin(bc, dict(K_p=g.K_p, K_d=g.K_d, mu1=g.mu1, mu2=g.mu2, K=g.K),
                                  eta0=cs.eta0, variant=cs.variant)
     P.margin = jax.jit(margin)
+    # its gradient in u: the normal of the certified set's boundary, for _certify's slide
+    P.margin_grad = jax.jit(jax.grad(lambda u: margin(u)[0]))
     # one compiled loss for every batch of a shape (training, validation, random search, a
     # grid): the batch is an argument, not a constant folded into the program
     P.loss_jit = jax.jit(loss_fn)
@@ -350,24 +352,45 @@ def _run_phase(P, st, phase: str, state_path: Path, stop, prefix: str):
 
 
 def _certify(P, u_old, u_new):
-    """(u, margin): u_new if its Theorem 3 margin is >= 0, else the point of the segment
-    u_old -> u_new found by BISECT_ITERS bisection steps with margin >= 0 (u_old is feasible).
-    A non-finite margin counts as infeasible."""
+    """(u, margin) for the certified phase's step u_old -> u_new (u_old feasible): u_new if its
+    Theorem 3 margin is >= 0. Otherwise the step SLIDES along the boundary: its component along
+    the margin's gradient at u_old (the outward normal n, when the step points outward) is
+    removed, d_t = d - (d . n / n . n) n, and the point of the segment u_old -> u_old + d_t with
+    margin >= 0 is found by BISECT_ITERS bisection steps (a plain bisection along d stalls as
+    soon as the iterate reaches the boundary: every later step points out of the set and is cut
+    to nothing). If the slide gets nowhere, the bisection along d itself. A non-finite margin
+    counts as infeasible; the result never has a negative margin."""
     m = float(P.margin(u_new)[0])
     if m >= 0:
         return u_new, m
-    lo, hi = 0.0, 1.0
-    d = u_new - u_old
-    for _ in range(BISECT_ITERS):
-        mid = 0.5 * (lo + hi)
-        if float(P.margin(u_old + mid * d)[0]) >= 0:
-            lo = mid
+    d = np.asarray(u_new - u_old, dtype=float)
+    n = np.asarray(P.margin_grad(u_old), dtype=float)
+    dirs = []
+    nn = float(n @ n)
+    if np.isfinite(nn) and nn > 0 and float(d @ n) < 0:
+        dirs.append(d - (float(d @ n) / nn) * n)
+    dirs.append(d)
+    best_u, best_m, best_len = u_old, float(P.margin(u_old)[0]), 0.0
+    for dd in dirs:
+        dd = P.jnp.asarray(dd)
+        lo, hi = 0.0, 1.0
+        if float(P.margin(u_old + dd)[0]) >= 0:
+            lo = 1.0
         else:
-            hi = mid
-    u = u_old + lo * d
-    m = float(P.margin(u)[0])
-    assert m >= 0, "bisection left the feasible set"   # u_old is feasible: lo = 0 at worst
-    return u, m
+            for _ in range(BISECT_ITERS):
+                mid = 0.5 * (lo + hi)
+                if float(P.margin(u_old + mid * dd)[0]) >= 0:
+                    lo = mid
+                else:
+                    hi = mid
+        length = lo * float(np.linalg.norm(np.asarray(dd)))
+        if length > best_len:
+            u = u_old + lo * dd
+            mu = float(P.margin(u)[0])
+            if mu >= 0:
+                best_u, best_m, best_len = u, mu, length
+    assert best_m >= 0, "the certified step left the feasible set"   # u_old is feasible
+    return best_u, best_m
 
 
 def _random_search(P, st, state_path: Path, stop, prefix: str):
