@@ -254,6 +254,28 @@ def test_certified_step_slides_along_the_boundary(cheap):
     assert np.linalg.norm(np.asarray(u) - u_b) >= 0.5 * 0.05
 
 
+#: L-BFGS on the cheap loss sum (log x - log x*)^2 (a quadratic in log x, which the box's
+#: log-sigmoid map bends only mildly near x*): 10 steps with the zoom line search reach the
+#: minimum 0 to this loss (from 0.88 at the start)
+LBFGS_LOSS_TOL = 1e-8
+
+
+def test_lbfgs_with_the_zoom_line_search_reaches_the_minimum(tmp_path):
+    """optimizer: lbfgs runs optax.lbfgs, whose line search evaluates the loss through the
+    driver's value function (its gradient the core's), and counts those simulations."""
+    over = ("optimize.optimizer=lbfgs", "optimize.steps=10")
+    P = _make_cheap(*over)
+    code, s = _run(P, tmp_path, *over)
+    assert code == 0 and s["non_finite_steps"] == 0
+    h = np.asarray(s["history"])
+    assert h[0] > 0.1 and np.all(np.diff(h) <= 1e-15)   # a line search never accepts an ascent
+    x = np.asarray(P.par.to_x(P.jnp.asarray(np.load(tmp_path / "state.npz")["u"])))
+    loss_end = float(np.sum((np.log(x) - np.log(np.asarray(CHEAP_OPT))) ** 2))
+    assert loss_end < LBFGS_LOSS_TOL, (loss_end, x)
+    assert len(h) == 10
+    assert s["n_simulations_free"] > 10 * P.B             # line-search evaluations counted
+
+
 def test_non_finite_steps_skipped_then_stop(cheap, tmp_path, monkeypatch):
     prepared = cheap
     from jaxsync.optimize import run as R

@@ -125,7 +125,8 @@ def prepare(cfg: OptimizeConfig) -> Prepared:
     P.u0 = np.asarray(par.to_u(x0), np.float64)
     P.weights = Weights(**{k: float(v) for k, v in o.weights.items()})
     P.n_steps = cfg.n_steps
-    loss_fn = make_loss(b, par, P.weights, n_steps=P.n_steps)
+    loss_fn = make_loss(b, par, P.weights, n_steps=P.n_steps,
+                        straight_through=o.straight_through)
     P.loss_fn = loss_fn
     P.vg = value_and_grad(loss_fn, o.gradient)
     spec = cfg.initial

@@ -116,6 +116,9 @@ class OptimizeSection:
                             choices=GRADIENT_MODES)
     max_bad_steps: int = setting(5, "int", "consecutive non-finite steps before stopping",
                                  check="positive", max=MAX_STEPS)
+    straight_through: bool = setting(True, "bool", "encoder quantization in the gradient: a "
+                                     "straight-through surrogate (docs/gradients.md); false: "
+                                     "round()'s zero derivative")
     certified: CertifiedSpec = section(CertifiedSpec, "certified phase")
     validation: ValidationSpec = section(ValidationSpec, "held-out validation")
     random_search: bool = setting(True, "bool", "random-search baseline with the same "
