@@ -20,10 +20,11 @@ import jax.numpy as jnp
 __all__ = ["value_and_grad", "FORWARD_MAX_PARAMS", "MODES", "resolve_mode"]
 
 #: auto uses forward mode up to this many free parameters. From benchmarks/optimize_step.py
-#: (64 runs x 5 s at 1 ms, sampled loop, a loaded 2-core CPU; benchmarks/README.md): at k = 2
-#: forward took 34.3 s, reverse 39.0 s; k = 4 and 8 were not measured in time, and forward
-#: mode's cost grows with k while reverse mode's does not, so auto goes reverse above 2.
-FORWARD_MAX_PARAMS = 2
+#: (64 runs x 5 s at 1 ms, sampled loop, quiet 2-core CPU; benchmarks/README.md): one gradient
+#: step took 21.8 / 35.8 / 50.9 s in forward mode at k = 2 / 4 / 8 and 19.6 / 18.4 / 17.0 s in
+#: reverse mode (checkpointed); forward mode is only ahead below k = 2 (its memory is flat,
+#: reverse mode's is one state per checkpoint block: 33 MB there).
+FORWARD_MAX_PARAMS = 1
 
 MODES = ("forward", "reverse", "auto")
 
