@@ -27,7 +27,9 @@ PAIR = ROOT / "configs" / "pelican_pair.yaml"
 
 #: the tiny problem: a frictionless plant (the cheapest kernel to compile), 30 output steps of
 #: 10 ms, 2 RK4 substeps, 2 realistic ICs of radius 0.2; ISE of e_ii and e_ij plus a torque
-#: price, so that the optimum over (K_p, K_d) is inside the box
+#: price, so that the optimum over (K_p, K_d) is inside the box (measured on the 15 x 15 grid of
+#: test_reaches_grid_optimum: at 1e-3 the best point is K_p = 20.9, K_d = 0.65; at 1e-4 it sat on
+#: the grid's K_p edge)
 TINY = f"""
 name: tiny
 base: {PAIR}
@@ -38,7 +40,7 @@ optimize:
   free:
     K_p: {{lo: 1.0, hi: 100.0}}
     K_d: {{lo: 0.1, hi: 10.0}}
-  weights: {{ise_e: 1.0, ise_pair: 1.0, effort: 1.0e-4}}
+  weights: {{ise_e: 1.0, ise_pair: 1.0, effort: 1.0e-3}}
   batch: {{ics: 2}}
   validation: {{ics: 2}}
   optimizer: adam
