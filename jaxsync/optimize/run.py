@@ -472,6 +472,15 @@ def _cfg_with(P, x):
     return validate(RunConfig, apply_overrides(to_dict(P.cfg.base), ovs, RunConfig))
 
 
+def _save_figure(plt, fig, out: Path, stem: str) -> list:
+    """Lay out, write OUT/stem.png and .pdf, close; returns the names written."""
+    fig.tight_layout()
+    for ext in ("png", "pdf"):
+        fig.savefig(out / f"{stem}.{ext}")
+    plt.close(fig)
+    return [f"{stem}.png", f"{stem}.pdf"]
+
+
 def _figures(P, st, out: Path, results: dict) -> list:
     import matplotlib
     matplotlib.use("Agg")
@@ -494,11 +503,7 @@ def _figures(P, st, out: Path, results: dict) -> list:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     ax.set_title(f"{P.cfg.name}: training loss")
-    fig.tight_layout()
-    for ext in ("png", "pdf"):
-        fig.savefig(out / f"loss_history.{ext}")
-    plt.close(fig)
-    written += ["loss_history.png", "loss_history.pdf"]
+    written += _save_figure(plt, fig, out, "loss_history")
     # gain trajectories
     k = len(P.par.params)
     fig, axes = plt.subplots(k, 1, figsize=(6.4, 1.8 * k + 0.8), sharex=True, squeeze=False)
@@ -514,11 +519,7 @@ def _figures(P, st, out: Path, results: dict) -> list:
     axes[0, 0].legend()
     axes[-1, 0].set_xlabel("step")
     fig.suptitle(f"{P.cfg.name}: gains per step")
-    fig.tight_layout()
-    for ext in ("png", "pdf"):
-        fig.savefig(out / f"gains.{ext}")
-    plt.close(fig)
-    written += ["gains.png", "gains.pdf"]
+    written += _save_figure(plt, fig, out, "gains")
     # closed loop: start vs optimised on the base config's own initial condition
     runs = {"start": P.x0, "optimized": np.asarray(P.par.to_x(P.jnp.asarray(st["u_free"])))}
     if "u_cert" in st:
@@ -547,11 +548,7 @@ def _figures(P, st, out: Path, results: dict) -> list:
         a.grid(True, which="both", alpha=0.3)
         a.legend()
     fig.suptitle(f"{P.cfg.name}: closed loop, start vs optimised gains (base IC)")
-    fig.tight_layout()
-    for ext in ("png", "pdf"):
-        fig.savefig(out / f"closed_loop.{ext}")
-    plt.close(fig)
-    written += ["closed_loop.png", "closed_loop.pdf"]
+    written += _save_figure(plt, fig, out, "closed_loop")
     return written
 
 
