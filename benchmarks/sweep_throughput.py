@@ -402,8 +402,152 @@ def worker_diffrax(a):
                    finals=[list(map(float, v)) for v in ys[:3]], **m.fields(B)))
 
 
+# ------------------------------------------------------------------ realistic loops
+#: The loops users run, beside the frictionless one of ``_build_problem`` (--only names): impl ->
+#: (case, ``set:`` entries on top of configs/pelican_pair.yaml as shipped). Both keep the
+#: config's gains (K_p 10, K_d 1, mu1 50.25), friction (its tanh model, eq. (3)) and friction
+#: compensation (47) (``gains.friction_compensation: true``), and take the same T, dt, mu2 axis
+#: and IC family as the frictionless rows; ``simulation.substeps`` / ``engine.substeps`` stay
+#: ``auto``, so the steps per dt are the ones ``jaxsync sweep`` would use (engine.sweep_inputs).
+#:   friction: the continuous loop (14)-(16), (19), (47) with the plant's friction on; explicit
+#:             RK4, substeps from the closed-loop rate and the friction time scale
+#:             (engine._choose_substeps).
+#:   sampled:  the sampled-data loop of docs/sampled.md with the keys of sweeps/noise_band.yaml:
+#:             Ts = 1 ms (one sample per dt), forward-Euler observer, encoder noise
+#:             sigma = 5e-5 rad, 65536 counts/rev, |tau| <= 50 / 15 N m; the plant by ROS2 at the
+#:             ``auto`` steps per sample (build.ROS2_FRICTION_SUBSTEPS). noise_band's own gains
+#:             (K_p 30, K_d 5), horizon and dt are not taken, so that only the loop differs
+#:             from the frictionless rows.
+REALISTIC = {
+    "jaxsync_friction": ("friction", {}),
+    "jaxsync_sampled": ("sampled", {
+        "controller.sample_time": 1e-3,
+        "controller.observer_discretization": "euler",
+        "measurement.noise_std": 5e-5,
+        "measurement.encoder_counts": 65536,
+        "actuator.tau_max": [[50.0, 15.0], [50.0, 15.0]],
+    }),
+}
+
+
+def _build_realistic(impl, precision, horizon=None):
+    """One REALISTIC case as a sweep: configs/pelican_pair.yaml (friction and (47) on), T 5 s,
+    dt 1 ms, substeps auto, mu2 the swept axis, IC family full (radius 0.5, seed 0), as
+    ``_build_problem``. horizon: a shorter T [s] (tests only; the final window is then T / 2).
+    Returns (cfg, built, substeps): substeps is what the sweep engine runs (sweep_inputs)."""
+    from jaxsync.build import build
+    from jaxsync.sweep import spec as S
+    from jaxsync.sweep.engine import sweep_inputs
+    T_run = T if horizon is None else float(horizon)
+    sets = {"simulation.T": T_run, "simulation.dt": DT, "simulation.precision": precision,
+            "simulation.substeps": "auto", **REALISTIC[impl][1]}
+    if horizon is not None:
+        sets["verdict.window"] = min(1.0, T_run / 2)
+    raw = dict(name="sweep_throughput_" + REALISTIC[impl][0], base="configs/pelican_pair.yaml",
+               set=sets, axes={"gains.mu2": {"linspace": [3000.0, 10000.0, 16]}},
+               initial=dict(family="full", radii=[0.5], count=max(BATCHES_FULL), seed=0),
+               engine=dict(chunk_size=ENGINE_PER_DEVICE, substeps="auto"))
+    cfg = S.sweep_from_mapping(raw, base_dir=str(ROOT))
+    built = build(cfg.base)
+    return cfg, built, sweep_inputs(cfg, built)[4]
+
+
+def _integrator(built):
+    """What one substep is: 'RK4' (continuous loop) or 'ROS2' / 'RK4' (the sampled loop's
+    plant step; the observer and controller run once per sample)."""
+    smp = built.problem.sampling
+    return "RK4" if smp is None else smp.plant.upper()
+
+
+def _loop_summary(built):
+    """What the built problem simulates, for the JSON rows: plant friction on, the (47)
+    compensation factor, and the sampled-data settings (None for the continuous loop)."""
+    smp = built.problem.sampling
+    out = dict(friction_on=not built.problem.plant.frictionless,
+               friction_compensation=float(built.gains.friction_comp), sampling=None)
+    if smp is not None:
+        out["sampling"] = dict(
+            sample_time=built.dt / int(smp.k), observer=smp.observer, plant=smp.plant,
+            noise_std=float(np.max(np.asarray(smp.noise_std))),
+            enc_step=float(np.max(np.asarray(smp.enc_step))),
+            tau_max=np.asarray(smp.tau_max, float).tolist(), noisy=bool(smp.noisy),
+            quantized=bool(smp.quantized), saturated=bool(smp.saturated), delay=bool(smp.delay))
+    return out
+
+
+def worker_jaxsync_realistic(a):
+    """A REALISTIC case through the production path (make_chunk_program + _call + _rates, as
+    worker_jaxsync) at the substeps the engine chooses; rows as worker_jaxsync's plus the case,
+    its substeps and integrator, and substeps_per_s = steps_per_s x substeps."""
+    jax = _jax_setup(a.devices)
+    import jax.numpy as jnp
+    from jaxsync.labels import needs_confirmation
+    from jaxsync.sweep import spec as S
+    from jaxsync.sweep.engine import BAD_INPUT_CODES, _call, _pad, _rates, make_chunk_program
+
+    case = REALISTIC[a.worker][0]
+    t0 = time.perf_counter()
+    cfg, built, substeps = _build_realistic(a.worker, a.dtype, getattr(a, "horizon", None))
+    choose_s = time.perf_counter() - t0   # build + the engine's substep choice (a rate jit)
+    n_steps = built.n_steps
+    integrator = _integrator(built)
+    paths = ("gains.mu2",)
+    root_key = S.ic_root_key(cfg.initial)
+    nd = len(jax.devices())
+    rss0 = _maxrss_mb()
+    progs = {}
+    for B in a.batches:
+        prog = make_chunk_program(built, built.pattern, paths, cfg.initial, root_key,
+                                  built.rho_fric, min(B, ENGINE_PER_DEVICE * nd))
+        C = prog.chunk_size
+        if C not in progs:   # AOT compile (its executable serves the later jit calls)
+            args = jax.device_put((jnp.zeros((C, 1), built.dtype), jnp.zeros((C,), jnp.int32)),
+                                  prog.sharding)
+            sub = jax.device_put(jnp.asarray(substeps, jnp.int32), prog.replicated)
+            t0 = time.perf_counter()
+            prog.fn.lower(*args, sub, prog.consts).compile()
+            _rates(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), built.dtype)
+            prog.compile_s, prog.batch_first = time.perf_counter() - t0, B
+            progs[C] = prog
+            if C * n_steps * substeps < 2e6:   # a short program: one untimed warm-up call
+                _call(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), substeps,
+                      built.dtype)
+        prog = progs[C]
+        compile_s, reused = prog.compile_s, prog.batch_first != B
+        _, mu2 = batch_ics(range(B))
+        cidx = np.arange(B, dtype=np.int32)
+
+        def run():
+            status, rho = [], []
+            for s0 in range(0, B, C):
+                v, c = mu2[s0:s0 + C, None], cidx[s0:s0 + C]
+                out = _call(prog, _pad(v, C), _pad(c, C), substeps, built.dtype)
+                rho.append(_rates(prog, _pad(v, C), _pad(c, C), built.dtype)[:len(c)])
+                status.append(out["status"][:len(c)])
+            return np.concatenate(status), np.concatenate(rho)
+
+        run_s, times, m, (status, rho) = _timed(run)
+        n_calls = -(-B // C)
+        counts = {int(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))}
+        # rows that rule v2 would run again at finer steps (not part of the timed work, as in
+        # the frictionless rows): the cost that this table leaves out
+        flag = needs_confirmation(status, DT / substeps, rho) & ~np.isin(status, BAD_INPUT_CODES)
+        flagged = int(np.sum(flag))
+        steps_per_s = B * n_steps / run_s
+        _emit(dict(impl=a.worker, case=case, dtype=a.dtype, devices=nd, batch=B, run_batch=B,
+                   computed=n_calls * C, chunk=C, calls=n_calls, compile_s=compile_s,
+                   compile_shared=reused, setup_s=choose_s, T=n_steps * DT, n_steps=n_steps,
+                   substeps=int(substeps), substeps_from="engine.substeps: auto (sweep_inputs)",
+                   integrator=integrator, loop=_loop_summary(built), run_s=run_s, runs=times, steps_per_s=steps_per_s,
+                   substeps_per_s=steps_per_s * substeps, rss_mb=_maxrss_mb(),
+                   rss_setup_mb=rss0, status_counts=counts, confirmations_flagged=flagged,
+                   steps_per_cpu_s=B * n_steps / m.cpu_s if m.cpu_s > 0 else float("nan"),
+                   **m.fields()))
+
+
 WORKERS = dict(numpy=worker_numpy, scipy=worker_scipy, jaxsync=worker_jaxsync,
-               diffrax=worker_diffrax)
+               diffrax=worker_diffrax,
+               **{impl: worker_jaxsync_realistic for impl in REALISTIC})
 
 
 def spawn(impl, dtype, batches, devices=1, cap_s=60.0, timeout=1800):
@@ -421,7 +565,9 @@ def spawn(impl, dtype, batches, devices=1, cap_s=60.0, timeout=1800):
     for r in recs:
         print(f"      batch {r['batch']:>6} (run at {r['run_batch']}): {r['steps_per_s']:.3g} "
               f"traj-steps/s, run {r['run_s']:.3g} s, compile {r['compile_s']:.3g} s, "
-              f"others' cores {r['others_cores']:.2f}", flush=True)
+              f"others' cores {r['others_cores']:.2f}"
+              + (f", {r['substeps']} x {r['integrator']} per dt: {r['substeps_per_s']:.3g} "
+                 "substeps/s" if "substeps" in r else ""), flush=True)
     return recs
 
 
@@ -491,13 +637,14 @@ def measure_c(exe, dtype, batch, threads, compile_s, impl="C", n_dump=0):
 # ------------------------------------------------------------------ report
 LABEL = {"jaxsync": "jaxsync engine", "diffrax": "diffrax RK4 vmap", "numpy": "numpy RK4",
          "scipy": "scipy RK45 loop", "C": "C loop", "C_fastmath": "C loop fast-math",
-         "C_simd": "C SIMD SoA"}
+         "C_simd": "C SIMD SoA", "jaxsync_friction": "jaxsync friction",
+         "jaxsync_sampled": "jaxsync sampled"}
 
 
 def _cfg_label(r):
     if r["impl"] in C_BUILDS:
         return f"{r['devices']} thr"
-    if r["impl"] == "jaxsync":
+    if r["impl"] == "jaxsync" or r["impl"] in REALISTIC:
         return f"{r['devices']} dev"
     return "1 dev" if r["impl"] == "diffrax" else "-"
 
@@ -531,6 +678,28 @@ def markdown_table(rows):
                    f"{r['steps_per_s']:.3g} | {r.get('steps_per_cpu_s', float('nan')):.3g} | "
                    f"{r['rss_mb']:.0f} | {r['cpu_util']:.2f} | "
                    f"{r['others_cores']:.2f} |")
+    return "\n".join(out)
+
+
+def realistic_table(rows):
+    """Markdown: the REALISTIC rows with their substeps, per-substep rate and the cost against
+    the frictionless engine row of the same dtype, device count and batch (when measured)."""
+    from jaxsync.codes import Status
+    out = ["| loop | dtype | conf | batch | substeps per dt | compile s | run s "
+           "| traj-steps/s at dt | substeps/s | frictionless / this | statuses "
+           "| confirmations flagged (not run) |",
+           "|---|---|---|---:|---|---:|---:|---:|---:|---:|---|---:|"]
+    for r in rows:
+        if r["impl"] not in REALISTIC:
+            continue
+        base = _find(rows, "jaxsync", r["dtype"], r["batch"], r["devices"])
+        cost = f"{base['steps_per_s'] / r['steps_per_s']:.3g}" if base else "-"
+        st = ", ".join(f"{Status(int(k)).name} {v}" for k, v in sorted(r["status_counts"].items(),
+                                                                     key=lambda kv: int(kv[0])))
+        out.append(f"| {r['case']} | {r['dtype']} | {_cfg_label(r)} | {r['batch']} | "
+                   f"{r['substeps']} x {r['integrator']} | {_compile(r)} | {r['run_s']:.3f} | "
+                   f"{r['steps_per_s']:.3g} | {r['substeps_per_s']:.3g} | {cost} | {st} | "
+                   f"{r['confirmations_flagged']} |")
     return "\n".join(out)
 
 
@@ -626,7 +795,8 @@ def main():
     ap.add_argument("--out", default=None,
                     help="JSON file (default results/sweep_throughput.json; with --only C "
                          "alone results/c_ceiling.json)")
-    ap.add_argument("--only", default="C,numpy,scipy,diffrax,jaxsync",
+    ap.add_argument("--only", default="C,numpy,scipy,diffrax,jaxsync,"
+                    + ",".join(REALISTIC),
                     help="comma list of implementations to run")
     ap.add_argument("--cap-s", type=float, default=60.0,
                     help="time cap of one scipy / numpy measurement [s]")
@@ -634,11 +804,15 @@ def main():
                     help="time cap of the scipy loop at one batch [s]")
     ap.add_argument("--one-device-all", action="store_true",
                     help="also run the 1-device jaxsync engine at batch 10 000")
+    ap.add_argument("--realistic-float32", action="store_true",
+                    help="also run the realistic loops (jaxsync_friction, jaxsync_sampled) in "
+                         "float32")
     # worker mode (internal)
     ap.add_argument("--worker", choices=sorted(WORKERS))
     ap.add_argument("--dtype", default="float64")
     ap.add_argument("--devices", type=int, default=1)
     ap.add_argument("--batches", default="1,100,1000,10000")
+    ap.add_argument("--horizon", type=float, default=None, help=argparse.SUPPRESS)  # tests only
     args = ap.parse_args()
     if args.worker:
         args.batches = [int(b) for b in args.batches.split(",")]
@@ -762,9 +936,13 @@ def main():
                 bs = batches if (nd == cli_devices or args.one_device_all) else \
                     tuple(b for b in batches if b <= ENGINE_PER_DEVICE)
                 rows += spawn("jaxsync", dtype, bs, devices=nd)
+    for impl in REALISTIC:   # the loops users run: CLI device count, float64 (+ float32)
+        if impl in only:
+            for dtype in ("float64", "float32") if args.realistic_float32 else ("float64",):
+                rows += spawn(impl, dtype, batches, devices=cli_devices)
 
-    order = {"jaxsync": 0, "diffrax": 1, "numpy": 2, "scipy": 3, "C": 4, "C_fastmath": 5,
-             "C_simd": 6}
+    order = {"jaxsync": 0, "jaxsync_friction": 0.1, "jaxsync_sampled": 0.2, "diffrax": 1,
+             "numpy": 2, "scipy": 3, "C": 4, "C_fastmath": 5, "C_simd": 6}
     rows.sort(key=lambda r: (order[r["impl"]], r["dtype"] != "float64", -r["devices"], r["batch"]))
     total = time.perf_counter() - t_all
     load_end = os.getloadavg()
@@ -783,6 +961,11 @@ def main():
         for q in rr:
             print(f"{q['dtype']:8s} {q['batch']:>6d} {q['jaxsync']:10.3g} "
                   + " ".join(f"{q[k]:15.3g}" if k in q else f"{'-':>15s}" for k in keys))
+    if any(r["impl"] in REALISTIC for r in rows):
+        print(f"\nrealistic loops ({cli_devices} devices; substeps per dt as the sweep engine "
+              "chooses them, engine.substeps: auto; substeps/s = traj-steps/s x substeps; "
+              "rule-v2 confirmations not run):")
+        print(realistic_table(rows))
     if c_acc:
         print(f"\nC builds at batch {c_acc[0]['batch']}: speed and accuracy (rel. dev. = "
               "max |x - ref| / max |ref| of the final states; vs numpy_reference: trajectories "
@@ -829,6 +1012,9 @@ def main():
                             host=platform.node()),
                versions=versions, checks=checks, rows=rows, ratios=rat, ratios_per_cpu_s=rat_cpu,
                targets=ver, markdown=markdown_table(rows),
+               realistic={impl: dict(case=c, set=sets) for impl, (c, sets) in REALISTIC.items()
+                          if impl in only},
+               markdown_realistic=realistic_table(rows),
                c_builds={k: dict(command=v["command"], compile_s=v["compile_s"])
                          for k, v in c_builds.items()},
                c_accuracy=c_acc, c_accuracy_markdown=c_accuracy_table(c_acc) if c_acc else None)
