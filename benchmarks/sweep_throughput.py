@@ -11,6 +11,16 @@ Trajectory-steps per second (= trajectories x 5000 / run seconds) at batch 1, 10
   element); rule-v2 confirmation runs are not part of it. Run with one host device per core
   (what ``jaxsync sweep`` sets on CPU: ``--xla_force_host_platform_device_count``) and with 1
   device; at most 1000 trajectories per device call (larger batches are chunked).
+- the realistic loops (``REALISTIC``), the same production path at the same batches, T, dt, mu2
+  axis and IC family, on the CLI device count, float64 (``--realistic-float32``: also float32):
+  ``jaxsync_friction``: ``configs/pelican_pair.yaml`` as shipped, its friction (3) on and
+  compensated (47), at the RK4 substeps per dt that ``engine.substeps: auto`` gives
+  (``engine.sweep_inputs``: stiff friction needs several); ``jaxsync_sampled``: the sampled-data
+  loop of docs/sampled.md with the keys of ``sweeps/noise_band.yaml`` (Ts = 1 ms, Euler observer,
+  encoder noise 5e-5 rad, 65536 counts/rev, |tau| <= 50 / 15 N m, friction and (47) on), the
+  plant by ROS2 at its ``auto`` steps per sample. Their rows give trajectory-steps/s at dt (as
+  every row) and substeps/s (= trajectory-steps/s x substeps, the integrator's own steps), the
+  substep count and integrator, and a table of their own beside the main one.
 - scipy ``solve_ivp`` loop (RK45, rtol 1e-8, atol 1e-10) on the NumPy reference field, one
   trajectory after another, float64 only, at batch 1 and 100; capped by time (the number of
   trajectories actually run is reported; nothing is extrapolated).
@@ -41,6 +51,8 @@ measurement (/proc/stat minus our own) are recorded: the machine may be shared.
 --quick: batches 1, 100, 1000 only (about 5-8 minutes); the full run takes about 15 minutes
 (plus 1-2 for the C ceiling builds) on a quiet 2-core machine. --one-device-all: also the 1-device engine at batch 10 000 (+4 min).
 --only C: the three C builds alone (a few minutes), written to benchmarks/results/c_ceiling.json.
+--only jaxsync_friction,jaxsync_sampled: the realistic loops alone (the C build and its check
+against numpy_reference still run first).
 Prints a table and writes benchmarks/results/sweep_throughput.json.
 """
 from __future__ import annotations
@@ -1014,7 +1026,8 @@ def main():
                targets=ver, markdown=markdown_table(rows),
                realistic={impl: dict(case=c, set=sets) for impl, (c, sets) in REALISTIC.items()
                           if impl in only},
-               markdown_realistic=realistic_table(rows),
+               markdown_realistic=realistic_table(rows)
+               if any(r["impl"] in REALISTIC for r in rows) else None,
                c_builds={k: dict(command=v["command"], compile_s=v["compile_s"])
                          for k, v in c_builds.items()},
                c_accuracy=c_acc, c_accuracy_markdown=c_accuracy_table(c_acc) if c_acc else None)
