@@ -49,7 +49,9 @@ measurement (/proc/stat minus our own) are recorded: the machine may be shared.
     python benchmarks/sweep_throughput.py [--quick] [--one-device-all] [--out FILE.json]
 
 --quick: batches 1, 100, 1000 only (about 5-8 minutes); the full run takes about 15 minutes
-(plus 1-2 for the C ceiling builds) on a quiet 2-core machine. --one-device-all: also the 1-device engine at batch 10 000 (+4 min).
+(plus 1-2 for the C ceiling builds) on a quiet 2-core machine, without the realistic rows; those
+add about 15-20 minutes (the friction row at batch 10 000 is ~10 of them: 13 RK4 substeps per dt;
+an estimate from a smoke run's rates, not a measurement). --one-device-all: also the 1-device engine at batch 10 000 (+4 min).
 --only C: the three C builds alone (a few minutes), written to benchmarks/results/c_ceiling.json.
 --only jaxsync_friction,jaxsync_sampled: the realistic loops alone (the C build and its check
 against numpy_reference still run first).
@@ -951,7 +953,8 @@ def main():
     for impl in REALISTIC:   # the loops users run: CLI device count, float64 (+ float32)
         if impl in only:
             for dtype in ("float64", "float32") if args.realistic_float32 else ("float64",):
-                rows += spawn(impl, dtype, batches, devices=cli_devices)
+                # timeout: the friction row at batch 10 000 alone runs ~10 min (13 substeps)
+                rows += spawn(impl, dtype, batches, devices=cli_devices, timeout=3600)
 
     order = {"jaxsync": 0, "jaxsync_friction": 0.1, "jaxsync_sampled": 0.2, "diffrax": 1,
              "numpy": 2, "scipy": 3, "C": 4, "C_fastmath": 5, "C_simd": 6}
