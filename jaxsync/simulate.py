@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from .backend import ARRAY, COMPONENT, split, stack
 from .closed_loop import FIELDS, KERNELS, make_context
 from .coupling import coupling_matrix_inverse
-from .integrate import rk4_steps
+from .integrate import rk4_step
 from .metrics import (DEFAULT_METRICS, N_ENV, Guard, StepInfo, Thresholds, classify, envelope_bins,
                       observe)
 from .rate import COMPONENT_MAX_N
@@ -117,9 +117,10 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     def continuous_step(m, t, Y, mem):
         """``substeps`` RK4 steps of the continuous loop over [t, t + dt]."""
         # The first substep's first stage gives tau(t) and the inertia check at t for free.
-        # One loop over the 4 * substeps RK4 stages, one copy of the field in the program
-        # (rk4_steps; the first stage gives tau(t) and the inertia check at t for free).
-        Y_new, aux = rk4_steps(field, t, Y, h, uc, substeps)
+        Y_first, aux = rk4_step(field, t, Y, h, uc)
+        Y_new = jax.lax.fori_loop(
+            1, substeps, lambda i, Y_: rk4_step(field, t + i.astype(dtype) * h, Y_, h, uc)[0],
+            Y_first)
         return Y_new, mem, aux["tau"], aux["M_ok"], jnp.zeros((), dtype)
 
     def sampled_step(m, t, Y, mem):

@@ -73,10 +73,6 @@ def save(fig, out_stem) -> list:
     png = out_stem.parent / (out_stem.name + ".png")
     pdf = out_stem.parent / (out_stem.name + ".pdf")
     fig.savefig(png, dpi=DPI)
-    # The constrained layout is solved while drawing the PNG; the PDF keeps those positions
-    # (they are fractions of the figure, not pixels) instead of solving it again, which took
-    # half of a heatmap's time (text extents of every tick label).
-    fig.set_layout_engine("none")
     fig.savefig(pdf)
     return [png, pdf]
 
