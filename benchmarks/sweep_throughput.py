@@ -296,63 +296,76 @@ def _build_problem(precision):
     return cfg, build(cfg.base)
 
 
-def worker_jaxsync(a):
-    jax = _jax_setup(a.devices)
+def _engine_batches(jax, cfg, built, substeps, batches):
+    """The engine's production path at each batch B, shared by the jaxsync workers: the chunk
+    program for min(B, ENGINE_PER_DEVICE per device) rows (AOT-compiled once per compiled
+    shape, with the per-row rate program compiled by a first call and counted with it), then
+    the timed run over the batch's chunks (_call + _rates, as compute_chunk). Yields per batch
+    a dict: B, C (compiled rows per call), n_calls, compile_s, reused (compiled for an earlier
+    batch), run_s, times, m (the _timed measurement), status and rho of the B rows."""
     import jax.numpy as jnp
     from jaxsync.sweep import spec as S
     from jaxsync.sweep.engine import _call, _pad, _rates, make_chunk_program
 
-    cfg, built = _build_problem(a.dtype)
-    assert built.n_steps == N_STEPS and built.substeps == 1
-    pattern = built.pattern
     paths = ("gains.mu2",)
     root_key = S.ic_root_key(cfg.initial)
-    rho_fric = built.rho_fric
     nd = len(jax.devices())
-    rss0 = _maxrss_mb()
     progs = {}
-    for B in a.batches:
-        prog = make_chunk_program(built, pattern, paths, cfg.initial, root_key, rho_fric,
-                                  min(B, ENGINE_PER_DEVICE * nd))
+    for B in batches:
+        prog = make_chunk_program(built, built.pattern, paths, cfg.initial, root_key,
+                                  built.rho_fric, min(B, ENGINE_PER_DEVICE * nd))
         C = prog.chunk_size
         if C not in progs:   # AOT compile (its executable serves the later jit calls)
             args = jax.device_put((jnp.zeros((C, 1), built.dtype), jnp.zeros((C,), jnp.int32)),
                                   prog.sharding)
-            sub = jax.device_put(jnp.asarray(1, jnp.int32), prog.replicated)
+            sub = jax.device_put(jnp.asarray(substeps, jnp.int32), prog.replicated)
             t0 = time.perf_counter()
             prog.fn.lower(*args, sub, prog.consts).compile()
             # the per-row rate program (rho, compute_chunk's second call): compiled by a
             # first call, counted with the compile time
             _rates(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), built.dtype)
-            compile_s = time.perf_counter() - t0
-            prog.compile_s, prog.batch_first = compile_s, B
+            prog.compile_s, prog.batch_first = time.perf_counter() - t0, B
             progs[C] = prog
-            if C * N_STEPS < 2e6:   # a short program: one untimed call for dispatch warm-up
-                _call(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), 1, built.dtype)
-        else:
-            compile_s = progs[C].compile_s
-        reused = compile_s is not None and C in progs and progs[C].batch_first != B
+            if C * built.n_steps * substeps < 2e6:   # a short program: one untimed warm-up call
+                _call(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), substeps,
+                      built.dtype)
         prog = progs[C]
         _, mu2 = batch_ics(range(B))
         cidx = np.arange(B, dtype=np.int32)
 
         def run():
-            status = []
+            status, rho = [], []
             for s0 in range(0, B, C):
                 v, c = mu2[s0:s0 + C, None], cidx[s0:s0 + C]
-                out = _call(prog, _pad(v, C), _pad(c, C), 1, built.dtype)
-                _rates(prog, _pad(v, C), _pad(c, C), built.dtype)   # rho, as compute_chunk
+                out = _call(prog, _pad(v, C), _pad(c, C), substeps, built.dtype)
+                rho.append(_rates(prog, _pad(v, C), _pad(c, C), built.dtype)[:len(c)])
                 status.append(out["status"][:len(c)])
-            return np.concatenate(status)
+            return np.concatenate(status), np.concatenate(rho)
 
-        run_s, times, m, status = _timed(run)
-        n_calls = -(-B // C)
-        counts = {int(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))}
+        run_s, times, m, (status, rho) = _timed(run)
+        yield dict(B=B, C=C, n_calls=-(-B // C), compile_s=prog.compile_s,
+                   reused=prog.batch_first != B, run_s=run_s, times=times, m=m,
+                   status=status, rho=rho)
+
+
+def _status_counts(status) -> dict:
+    return {int(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))}
+
+
+def worker_jaxsync(a):
+    jax = _jax_setup(a.devices)
+    cfg, built = _build_problem(a.dtype)
+    assert built.n_steps == N_STEPS and built.substeps == 1
+    nd = len(jax.devices())
+    rss0 = _maxrss_mb()
+    for r in _engine_batches(jax, cfg, built, 1, a.batches):
+        B, C = r["B"], r["C"]
         _emit(dict(impl="jaxsync", dtype=a.dtype, devices=nd, batch=B, run_batch=B,
-                   computed=n_calls * C, chunk=C, calls=n_calls, compile_s=compile_s,
-                   compile_shared=reused,
-                   run_s=run_s, runs=times, steps_per_s=B * N_STEPS / run_s,
-                   rss_mb=_maxrss_mb(), rss_setup_mb=rss0, status_counts=counts, **m.fields(B)))
+                   computed=r["n_calls"] * C, chunk=C, calls=r["n_calls"],
+                   compile_s=r["compile_s"], compile_shared=r["reused"],
+                   run_s=r["run_s"], runs=r["times"], steps_per_s=B * N_STEPS / r["run_s"],
+                   rss_mb=_maxrss_mb(), rss_setup_mb=rss0,
+                   status_counts=_status_counts(r["status"]), **r["m"].fields(B)))
 
 
 def worker_diffrax(a):
@@ -490,14 +503,12 @@ def _loop_summary(built):
 
 
 def worker_jaxsync_realistic(a):
-    """A REALISTIC case through the production path (make_chunk_program + _call + _rates, as
-    worker_jaxsync) at the substeps the engine chooses; rows as worker_jaxsync's plus the case,
-    its substeps and integrator, and substeps_per_s = steps_per_s x substeps."""
+    """A REALISTIC case through the production path (_engine_batches, as worker_jaxsync) at
+    the substeps the engine chooses; rows as worker_jaxsync's plus the case, its substeps and
+    integrator, and substeps_per_s = steps_per_s x substeps."""
     jax = _jax_setup(a.devices)
-    import jax.numpy as jnp
     from jaxsync.labels import needs_confirmation
-    from jaxsync.sweep import spec as S
-    from jaxsync.sweep.engine import BAD_INPUT_CODES, _call, _pad, _rates, make_chunk_program
+    from jaxsync.sweep.engine import BAD_INPUT_CODES
 
     case = REALISTIC[a.worker][0]
     t0 = time.perf_counter()
@@ -505,56 +516,25 @@ def worker_jaxsync_realistic(a):
     choose_s = time.perf_counter() - t0   # build + the engine's substep choice (a rate jit)
     n_steps = built.n_steps
     integrator = _integrator(built)
-    paths = ("gains.mu2",)
-    root_key = S.ic_root_key(cfg.initial)
     nd = len(jax.devices())
     rss0 = _maxrss_mb()
-    progs = {}
-    for B in a.batches:
-        prog = make_chunk_program(built, built.pattern, paths, cfg.initial, root_key,
-                                  built.rho_fric, min(B, ENGINE_PER_DEVICE * nd))
-        C = prog.chunk_size
-        if C not in progs:   # AOT compile (its executable serves the later jit calls)
-            args = jax.device_put((jnp.zeros((C, 1), built.dtype), jnp.zeros((C,), jnp.int32)),
-                                  prog.sharding)
-            sub = jax.device_put(jnp.asarray(substeps, jnp.int32), prog.replicated)
-            t0 = time.perf_counter()
-            prog.fn.lower(*args, sub, prog.consts).compile()
-            _rates(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), built.dtype)
-            prog.compile_s, prog.batch_first = time.perf_counter() - t0, B
-            progs[C] = prog
-            if C * n_steps * substeps < 2e6:   # a short program: one untimed warm-up call
-                _call(prog, np.full((C, 1), 5000.0), np.zeros(C, np.int32), substeps,
-                      built.dtype)
-        prog = progs[C]
-        compile_s, reused = prog.compile_s, prog.batch_first != B
-        _, mu2 = batch_ics(range(B))
-        cidx = np.arange(B, dtype=np.int32)
-
-        def run():
-            status, rho = [], []
-            for s0 in range(0, B, C):
-                v, c = mu2[s0:s0 + C, None], cidx[s0:s0 + C]
-                out = _call(prog, _pad(v, C), _pad(c, C), substeps, built.dtype)
-                rho.append(_rates(prog, _pad(v, C), _pad(c, C), built.dtype)[:len(c)])
-                status.append(out["status"][:len(c)])
-            return np.concatenate(status), np.concatenate(rho)
-
-        run_s, times, m, (status, rho) = _timed(run)
-        n_calls = -(-B // C)
-        counts = {int(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))}
+    for r in _engine_batches(jax, cfg, built, substeps, a.batches):
+        B, C, m, status = r["B"], r["C"], r["m"], r["status"]
         # rows that rule v2 would run again at finer steps (not part of the timed work, as in
         # the frictionless rows): the cost that this table leaves out
-        flag = needs_confirmation(status, DT / substeps, rho) & ~np.isin(status, BAD_INPUT_CODES)
-        flagged = int(np.sum(flag))
-        steps_per_s = B * n_steps / run_s
+        flag = (needs_confirmation(status, DT / substeps, r["rho"])
+                & ~np.isin(status, BAD_INPUT_CODES))
+        steps_per_s = B * n_steps / r["run_s"]
         _emit(dict(impl=a.worker, case=case, dtype=a.dtype, devices=nd, batch=B, run_batch=B,
-                   computed=n_calls * C, chunk=C, calls=n_calls, compile_s=compile_s,
-                   compile_shared=reused, setup_s=choose_s, T=n_steps * DT, n_steps=n_steps,
-                   substeps=int(substeps), substeps_from="engine.substeps: auto (sweep_inputs)",
-                   integrator=integrator, loop=_loop_summary(built), run_s=run_s, runs=times, steps_per_s=steps_per_s,
+                   computed=r["n_calls"] * C, chunk=C, calls=r["n_calls"],
+                   compile_s=r["compile_s"], compile_shared=r["reused"], setup_s=choose_s,
+                   T=n_steps * DT, n_steps=n_steps, substeps=int(substeps),
+                   substeps_from="engine.substeps: auto (sweep_inputs)",
+                   integrator=integrator, loop=_loop_summary(built), run_s=r["run_s"],
+                   runs=r["times"], steps_per_s=steps_per_s,
                    substeps_per_s=steps_per_s * substeps, rss_mb=_maxrss_mb(),
-                   rss_setup_mb=rss0, status_counts=counts, confirmations_flagged=flagged,
+                   rss_setup_mb=rss0, status_counts=_status_counts(status),
+                   confirmations_flagged=int(np.sum(flag)),
                    steps_per_cpu_s=B * n_steps / m.cpu_s if m.cpu_s > 0 else float("nan"),
                    **m.fields()))
 
