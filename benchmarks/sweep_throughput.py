@@ -814,6 +814,13 @@ def main():
         return
 
     only = set(args.only.split(","))
+    known = {"C", *WORKERS}
+    if not only <= known:
+        # a typo must not run nothing and then overwrite the stored results with an empty table
+        print(f"sweep_throughput: --only: unknown implementation(s) "
+              f"{', '.join(sorted(only - known))} (known: {', '.join(sorted(known))})",
+              file=sys.stderr)
+        raise SystemExit(2)
     if args.out is None:
         args.out = str(HERE / "results" / ("c_ceiling.json" if only == {"C"}
                                             else "sweep_throughput.json"))
