@@ -11,7 +11,7 @@ import math
 
 import jax
 
-__all__ = ["rk4_step", "ACCURACY_LIMIT", "STABILITY_LIMIT", "choose_substeps"]
+__all__ = ["rk4_step", "rk4_substeps", "ACCURACY_LIMIT", "STABILITY_LIMIT", "choose_substeps"]
 
 #: h rho above which a run is outside RK4's accuracy regime (confirmation needed, rule v2).
 ACCURACY_LIMIT = 0.5
@@ -34,6 +34,32 @@ def rk4_step(field, t, y, h, ctx):
     y_next = jax.tree_util.tree_map(
         lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, k1, k2, k3, k4)
     return y_next, aux
+
+
+def rk4_substeps(field, t, y, h, ctx, n, aux_like=None):
+    """``n`` RK4 steps of size h from t (step i starts at t + i h), in ONE loop; returns
+    (y after n steps, aux at t: the field's second output at the first step's start).
+
+    One loop over the steps, not the first step split off for its aux (which would put
+    rk4_step, four traced copies of ``field``, into the program twice: XLA's compile time
+    grows with the copies, docs/performance.md, "Compile time"). Step 0 starts at t + 0 h = t
+    exactly, so the arithmetic is that of the split form, operation for operation.
+    n: a Python int >= 1 or a traced integer >= 1. aux_like: a pytree with aux's structure,
+    shapes and dtypes (values unused; traced from ``field`` when None)."""
+    import jax.numpy as jnp
+
+    tm = jax.tree_util.tree_map
+    if aux_like is None:
+        aux_like = jax.eval_shape(lambda: field(t, y, ctx)[1])
+    dtype = jnp.result_type(h)
+
+    def step(i, carry):
+        y_, aux_ = carry
+        y_n, aux_i = rk4_step(field, t + i.astype(dtype) * h, y_, h, ctx)
+        return y_n, tm(lambda a, b: jnp.where(i == 0, a, b), aux_i, aux_)
+
+    aux0 = tm(lambda a: jnp.zeros(a.shape, a.dtype), aux_like)
+    return jax.lax.fori_loop(0, n, step, (y, aux0))
 
 
 def choose_substeps(dt: float, rho: float, limit: float = ACCURACY_LIMIT) -> int:

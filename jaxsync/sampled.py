@@ -187,15 +187,18 @@ def sample_step(c, smp, t, Y, tau_last, j, Ts, n_sub, ops=COMPONENT):
                                      smp.observer)
     step = PLANT_STEPS[smp.plant]
     h = Ts / (n_sub if isinstance(n_sub, int) else jnp.asarray(n_sub).astype(Ts.dtype))
-    q1, qd1, M_ok = step(ops, v, c, t, q, q_dot, tau_t, h)
 
+    # All n_sub plant steps in one loop (one copy of the plant step in the program; the first
+    # step split off would be a second copy: compile time, docs/performance.md). Step 0 starts
+    # at t + 0 h = t exactly, from the state as it came in.
     def more(i, carry):
         qq, vv, ok = carry
         qq, vv, ok_i = step(ops, v, c, t + i.astype(Ts.dtype) * h, ops.tile(qq), ops.tile(vv),
                             tau_t, h)
         return ops.untile(qq), ops.untile(vv), ok & ok_i
 
-    q1, qd1, M_ok = jax.lax.fori_loop(1, n_sub, more, (ops.untile(q1), ops.untile(qd1), M_ok))
+    q1, qd1, M_ok = jax.lax.fori_loop(0, n_sub, more,
+                                      (ops.untile(q), ops.untile(q_dot), jnp.array(True)))
     Y1 = ops.state_out(q1, qd1, q_hat1, v_hat1)
     return Y1, tau_out, dict(tau=tau_app, M_ok=M_ok, sat=sat.astype(Ts.dtype), y=y_arr,
                              tau_cmd=tau_cmd_arr)

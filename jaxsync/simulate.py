@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from .backend import ARRAY, COMPONENT, split, stack
 from .closed_loop import FIELDS, KERNELS, make_context
 from .coupling import coupling_matrix_inverse
-from .integrate import rk4_step
+from .integrate import rk4_substeps
 from .metrics import (DEFAULT_METRICS, N_ENV, Guard, StepInfo, Thresholds, classify, envelope_bins,
                       observe)
 from .rate import COMPONENT_MAX_N
@@ -103,7 +103,8 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     Y0 = ops.loop_state(y0)
     t0 = jnp.zeros((), dtype)
     if smp is None:
-        tau0 = field(t0, Y0, uc)[1]["tau"]
+        aux_t0 = field(t0, Y0, uc)[1]
+        tau0 = aux_t0["tau"]
         mem0 = ()
     else:
         # The actuator's output before the first sample is zero (docs/sampled.md).
@@ -117,10 +118,7 @@ def simulate(problem, gains, y0: State, dt, thresholds: Thresholds, *, controlle
     def continuous_step(m, t, Y, mem):
         """``substeps`` RK4 steps of the continuous loop over [t, t + dt]."""
         # The first substep's first stage gives tau(t) and the inertia check at t for free.
-        Y_first, aux = rk4_step(field, t, Y, h, uc)
-        Y_new = jax.lax.fori_loop(
-            1, substeps, lambda i, Y_: rk4_step(field, t + i.astype(dtype) * h, Y_, h, uc)[0],
-            Y_first)
+        Y_new, aux = rk4_substeps(field, t, Y, h, uc, substeps, aux_t0)
         return Y_new, mem, aux["tau"], aux["M_ok"], jnp.zeros((), dtype)
 
     def sampled_step(m, t, Y, mem):

@@ -15,7 +15,7 @@ from jaxsync.closed_loop import ContextView, estimated_state_field, full_state_f
 from jaxsync.codes import Status
 from jaxsync.build import team_terms
 from jaxsync.coupling import coupling_difference
-from jaxsync.integrate import rk4_step
+from jaxsync.integrate import rk4_step, rk4_substeps
 from jaxsync.observer import observer_literal
 from jaxsync.simulate import simulate_jit
 from jaxsync.types import State
@@ -59,6 +59,45 @@ def test_rk4_step_is_fourth_order(field, y0, exact):
             y, _ = rk4_step(field, jnp.asarray(k * h), y, jnp.asarray(h), None)
         errs.append(abs(float(jax.tree_util.tree_leaves(y)[0]) - exact))
     assert abs(errs[0] / errs[1] - RK4_ERROR_RATIO) < RK4_ERROR_RATIO_ATOL, errs
+
+
+#: rk4_substeps vs n separate rk4_step calls: the same IEEE operations, but compiled into
+#: differently fused programs (a loop under jit vs op-by-op calls; XLA's CPU backend contracts a
+#: multiply and an add into one FMA inside a fused kernel), so a few ulps of O(1) values.
+RK4_SUBSTEPS_RTOL = 1e-14
+
+
+@pytest.mark.parametrize("traced_n", [False, True], ids=["static_n", "traced_n"])
+def test_rk4_substeps_is_n_rk4_steps_with_aux_at_the_start(traced_n):
+    """rk4_substeps (the simulation's substep loop) takes n classical RK4 steps, step i from
+    t0 + i h: against n calls of rk4_step on a pytree, time-dependent field; on y' = lam y it
+    multiplies by R(h lam)^n, R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24 (RK4's stability
+    polynomial, closed form); its aux is the field's at the start (t0, y0), not the last
+    step's."""
+    lam, t0, h, n = -3.0, 0.25, 0.1, 5
+    field = lambda t, y, c: ((lam * y[0] + jnp.sin(t), y[0] * t ** 3 - y[1]),
+                             {"t": t, "y0": y[0]})
+    y0 = (jnp.asarray(1.0), jnp.asarray(-0.5))
+    args = (field, jnp.asarray(t0), y0, jnp.asarray(h), None)
+    if traced_n:
+        y_n, aux = jax.jit(lambda n_: rk4_substeps(*args, n_))(jnp.asarray(n, jnp.int32))
+    else:
+        y_n, aux = rk4_substeps(*args, n)
+    y = y0
+    for k in range(n):
+        y, a = rk4_step(field, jnp.asarray(t0 + k * h), y, jnp.asarray(h), None)
+        if k == 0:
+            aux_ref = a
+    for got, ref in zip(y_n, y):
+        assert float(got) == pytest.approx(float(ref), rel=RK4_SUBSTEPS_RTOL)
+    assert float(aux["t"]) == t0 and float(aux["y0"]) == 1.0 == float(aux_ref["y0"])
+    # the linear scalar field alone: R(z)^n, up to round-off
+    lin = lambda t, y, c: (lam * y, {"y": y})
+    z = h * lam
+    R = 1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24
+    got, aux = rk4_substeps(lin, jnp.asarray(t0), jnp.asarray(2.0), jnp.asarray(h), None, n)
+    assert float(got) == pytest.approx(2.0 * R ** n, rel=RK4_SUBSTEPS_RTOL)
+    assert float(aux["y"]) == 2.0
 
 
 @pytest.mark.parametrize("p", [2, 3])

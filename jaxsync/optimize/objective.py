@@ -6,7 +6,7 @@ which reverse-mode AD cannot differentiate) and online metrics built for verdict
 ``lax.scan`` over the output steps with static length, split into blocks that are each under
 ``jax.checkpoint`` (reverse mode stores the state once per block and recomputes inside it:
 memory ~ (n_steps / block + block) states instead of n_steps), and it calls the SAME step
-functions, on the array form of the closed loop: ``integrate.rk4_step`` with
+functions, on the array form of the closed loop: ``integrate.rk4_substeps`` with
 ``closed_loop.FIELDS[controller]`` for the continuous loop (14)-(16), (19), (47), ``sampled.sample_step`` for the sampled-data loop
 (docs/sampled.md), ``metrics.observe`` for the errors and ``metrics.Guard`` for blow-ups.
 
@@ -63,7 +63,7 @@ import jax.numpy as jnp
 from ..backend import ARRAY, stack
 from ..closed_loop import FIELDS, make_context
 from ..coupling import coupling_matrix_inverse
-from ..integrate import rk4_step
+from ..integrate import rk4_substeps
 from ..metrics import Guard, observe
 from ..sampled import sample_step
 from ..types import State, pytree_dataclass
@@ -161,10 +161,7 @@ def rollout_terms(problem, gains, y0: State, dt: float, cap, *, controller: str,
 
     def continuous_step(m, t, Y, mem):
         """``substeps`` RK4 steps over [t, t + dt] (as simulate's continuous step)."""
-        Y_first, aux = rk4_step(field, t, Y, h, uc)
-        Y_new = jax.lax.fori_loop(
-            1, substeps, lambda i, Y_: rk4_step(field, t + i.astype(dtype) * h, Y_, h, uc)[0],
-            Y_first)
+        Y_new, aux = rk4_substeps(field, t, Y, h, uc, substeps)
         return Y_new, mem, aux["tau"], dict(effort=dt * _sumsq(aux["tau"]), saturation=zero)
 
     def sampled_step(m, t, Y, mem):
