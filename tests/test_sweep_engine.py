@@ -385,6 +385,33 @@ def _layout_arrays(cfg, cs, devices=None):
             for k in RESULT_FIELDS}
 
 
+#: the automatic substep count's rates from the chunk program's rate function vs from the
+#: standalone jit(vmap) of the same closed-loop rate (closure constants vs traced constants:
+#: XLA may fold the former differently), so round-off: a few ulps of rho (~1e3 1/s here)
+AUTO_RATE_RTOL = 1e-13
+
+
+def test_auto_substeps_from_the_chunk_programs_rates(monkeypatch):
+    """engine.substeps = auto: the substep count the sweep takes from its chunk program's own
+    rate function (run index g n_ic = IC 0 of gain point g, padded batches of the compiled
+    size) is the one the standalone rate program gives, from the same 90 % quantile of rho."""
+    import jaxsync.integrate as I
+    cfg = S.load_sweep_config(SWEEP, ["engine.substeps=auto"])
+    ei = engine_inputs(cfg)
+    assert ei.built.substeps_auto
+    seen = []
+    real = I.choose_substeps
+    monkeypatch.setattr(I, "choose_substeps", lambda dt, rho, *a: seen.append(rho) or real(
+        dt, rho, *a))
+    args = (cfg, ei.built, ei.pattern, ei.paths, ei.key, cfg.initial, ei.rho_fric)
+    alone = E._choose_substeps(*args)
+    prog = make_chunk_program(ei.built, ei.pattern, ei.paths, cfg.initial, ei.key, ei.rho_fric,
+                              4)   # 8 rows compiled: 9 gain points take two padded batches
+    via_prog = E._choose_substeps(*args, prog)
+    assert via_prog == alone and alone > 1
+    assert seen[1] == pytest.approx(seen[0], rel=AUTO_RATE_RTOL)
+
+
 def test_e1_bitwise_over_a_range_of_chunk_sizes(ref):
     """E1 over many per-device batch sizes (not only 1/7/64), finer-step confirmations
     included: every chunk size gives the reference run's bits (1 device, in-process)."""

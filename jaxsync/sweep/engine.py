@@ -468,10 +468,16 @@ class Progress:
         self._show(msg, final=self.done >= self.total, force=first)
 
 
-def _choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric):
+def _choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric, prog=None):
     """Sweep-wide substeps for engine.substeps = auto: RK4 inside its accuracy regime for 90 %
     of the gain points (closed-loop spectral radius at IC 0); the rest are confirmed at finer
-    steps by rule v2. Capped at MAX_AUTO_SUBSTEPS."""
+    steps by rule v2. Capped at MAX_AUTO_SUBSTEPS.
+
+    With ``prog`` (the sweep's chunk program) the rates come from the program's own rate
+    function (rate_element at run index g n_ic, i.e. IC 0 of gain point g) in padded batches of
+    its compiled size: the program a sweep compiles anyway, so a cold run compiles one rate
+    program, not two, and a warm one loads its stored trace instead of tracing a second one.
+    Without it (radius, threshold), a jit(vmap) of the same rate of its own."""
     import jax
     import jax.numpy as jnp
 
@@ -485,13 +491,20 @@ def _choose_substeps(cfg, built, pattern, paths, root_key, ic_spec, rho_fric):
     V = np.stack([vals[p] for p in paths], axis=-1) if paths else np.zeros((take.size, 0))
     problem, base, dtype = built.problem, built.gains, built.dtype
 
-    def rate(v):
-        gains = element_gains(base, pattern, dict(zip(paths, v)))
-        xi, _ = S.sample_ic(ic_spec, root_key, 0, built.p, built.n, dtype)
-        y0 = S.state_from_xi(problem.trajectory, xi, ic_spec.family)
-        return closed_loop_rate(problem, gains, y0, jnp.zeros((), dtype), built.controller)
+    if prog is not None:
+        c = (take * S.n_ic(cfg)).astype(np.int32)
+        B = prog.chunk_size
+        rho = np.concatenate([_rates(prog, _pad(V[a:a + B], B), _pad(c[a:a + B], B),
+                                     dtype)[:min(B, take.size - a)]
+                              for a in range(0, take.size, B)])
+    else:
+        def rate(v):
+            gains = element_gains(base, pattern, dict(zip(paths, v)))
+            xi, _ = S.sample_ic(ic_spec, root_key, 0, built.p, built.n, dtype)
+            y0 = S.state_from_xi(problem.trajectory, xi, ic_spec.family)
+            return closed_loop_rate(problem, gains, y0, jnp.zeros((), dtype), built.controller)
 
-    rho = np.asarray(jax.jit(jax.vmap(rate))(jnp.asarray(V, dtype)))
+        rho = np.asarray(jax.jit(jax.vmap(rate))(jnp.asarray(V, dtype)))
     rho = np.maximum(np.where(np.isfinite(rho), rho, 0.0), rho_fric)
     return min(MAX_AUTO_SUBSTEPS, choose_substeps(built.dt, float(np.quantile(rho, 0.9))))
 
@@ -546,19 +559,24 @@ def per_gain_theorem3(cfg, built, pattern):
             [c.to_dict() for c in consts])
 
 
-def sweep_inputs(cfg, built):
+def sweep_inputs(cfg, built, prog=None):
     """What a sweep (or a radius study) derives from its config before the chunk program:
     (swept paths, coupling pattern (p, p, n), IC root key, friction time scale rho_fric,
-    RK4 substeps per dt: the config's, or the sweep-wide choice for ``substeps: auto``)."""
-    from . import spec as S
-    paths = tuple(a.path for a in cfg.axes)
-    pattern = built.pattern
-    root_key = S.ic_root_key(cfg.initial)
-    rho_fric = built.rho_fric
+    RK4 substeps per dt: the config's, or the sweep-wide choice for ``substeps: auto``, from
+    ``prog``'s rate function when the chunk program is given, see _choose_substeps)."""
+    paths, pattern, root_key, rho_fric = _program_inputs(cfg, built)
     # the sampled-data loop's plant steps per sample do not depend on the gains (build)
-    substeps = (_choose_substeps(cfg, built, pattern, paths, root_key, cfg.initial, rho_fric)
+    substeps = (_choose_substeps(cfg, built, pattern, paths, root_key, cfg.initial, rho_fric,
+                                 prog)
                 if built.substeps_auto and built.problem.sampling is None else built.substeps)
     return paths, pattern, root_key, rho_fric, substeps
+
+
+def _program_inputs(cfg, built):
+    """(swept paths, coupling pattern, IC root key, rho_fric): what the chunk program needs."""
+    from . import spec as S
+    return tuple(a.path for a in cfg.axes), built.pattern, S.ic_root_key(cfg.initial), \
+        built.rho_fric
 
 
 def run_sweep(cfg, out_dir: Path, **kw) -> int:
@@ -601,8 +619,7 @@ def _run_sweep(cfg, out_dir: Path, *, stop, mh_state, argv=(), chunk_size=None,
     built = build(cfg.base)
     S.check_size(cfg, allow_large=allow_large, max_points=max_points, substeps=built.substeps,
                  out_dir=out_dir)
-    inputs = sweep_inputs(cfg, built)
-    paths, pattern, root_key, rho_fric, substeps = inputs
+    paths, pattern, root_key, rho_fric = _program_inputs(cfg, built)
     # The chunk grid (what the chunk files cover) is the requested chunk size; the compiled
     # batch is that rounded up to the device count (engine padding, never written). So the
     # grid does not depend on the device count: processes of a multi-host run with different
@@ -610,6 +627,7 @@ def _run_sweep(cfg, out_dir: Path, *, stop, mh_state, argv=(), chunk_size=None,
     C = int(chunk_size or cfg.engine.chunk_size)
     prog = make_chunk_program(built, pattern, paths, cfg.initial, root_key, rho_fric, C, devices,
                               identity=S.sweep_fingerprint(cfg))
+    substeps = sweep_inputs(cfg, built, prog)[4]
     n_proc, proc = jax.process_count(), jax.process_index()
     worker = n_proc > 1 and proc > 0
     store = _open_store(cfg, built, prog, C, substeps, out_dir, argv, overwrite, worker,
