@@ -75,17 +75,22 @@ def test_field_and_step_equal_array_form(case, controller):
     uc = make_context(prob, g, COMPONENT)
     field, kernel = FIELDS[controller], KERNELS[controller]
     t = jnp.asarray(0.731)
-    dy, aux = jax.jit(field)(t, y, ctx)
-    dY, uaux = jax.jit(kernel)(t, state_to_lists(y), uc)
+    h = jnp.asarray(1e-3)
+
+    # Both backends' field and one RK4 step (same tableau and arithmetic) in ONE program: one
+    # compile per case instead of four (the test's cost is XLA's compile of the unrolled
+    # kernel); the contexts are arguments, not closure constants XLA could fold.
+    @jax.jit
+    def both(t, y, Y, ctx, uc):
+        return (field(t, y, ctx), rk4_step(field, t, y, h, ctx)[0],
+                kernel(t, Y, uc), rk4_step(kernel, t, Y, h, uc)[0])
+
+    (dy, aux), y1, (dY, uaux), Y1 = both(t, y, state_to_lists(y), ctx, uc)
     du = lists_to_state(dY)
     for a, b in zip(jax.tree_util.tree_leaves(du), jax.tree_util.tree_leaves(dy)):
         _close(a, b)
     _close(jnp.stack([jnp.stack(r) for r in uaux["tau"]]), aux["tau"])
     assert bool(uaux["M_ok"]) == bool(aux["M_ok"]) is True
-    # one RK4 step, same tableau and arithmetic
-    h = jnp.asarray(1e-3)
-    y1, _ = jax.jit(lambda t, y: rk4_step(field, t, y, h, ctx))(t, y)
-    Y1, _ = jax.jit(lambda t, Y: rk4_step(kernel, t, Y, h, uc))(t, state_to_lists(y))
     for a, b in zip(jax.tree_util.tree_leaves(lists_to_state(Y1)), jax.tree_util.tree_leaves(y1)):
         _close(a, b)
 
