@@ -45,8 +45,9 @@ def fake_kv(monkeypatch):
 
 
 # ------------------------------------------------------------------- the fast subset
-#: `python -m pytest -m "not slow"` is the subset to run while working (about 3 minutes on 2
-#: cores with a warm compilation cache); CI runs everything. Slow: whole sweeps in
+#: `python -m pytest -m "not slow"` is the subset to run while working (measured 2026-12-21:
+#: 513 s on the 2-core development machine with warm caches, over its 3-minute aim; most of it
+#: is tracing and compiling); CI runs everything. Slow: whole sweeps in
 #: subprocesses (kill/resume, signals, multi-host, bitwise over chunk sizes and devices), the
 #: paper's experiment, radius studies, the long scipy references, and the n = 4 stand-in
 #: (its unrolled Cholesky kernel takes the longest to compile).
