@@ -2,6 +2,8 @@
 
 The library never flips these; tests and the CLI do (jaxsync.runtime.setup_jax).
 """
+from pathlib import Path
+
 import jax
 import pytest
 
@@ -45,15 +47,24 @@ def fake_kv(monkeypatch):
 
 
 # ------------------------------------------------------------------- the fast subset
-#: `python -m pytest -m "not slow"` is the subset to run while working (measured 2026-12-21:
-#: 513 s on the 2-core development machine with warm caches, over its 3-minute aim; most of it
-#: is tracing and compiling); CI runs everything. Slow: whole sweeps in
+#: `python -m pytest -m "not slow"` is the subset to run while working (aim: under 3 minutes
+#: with warm caches on a 2-core machine); CI runs everything. Slow: whole sweeps in
 #: subprocesses (kill/resume, signals, multi-host, bitwise over chunk sizes and devices), the
-#: paper's experiment, radius studies, the long scipy references, and the n = 4 stand-in
-#: (its unrolled Cholesky kernel takes the longest to compile).
+#: paper's experiment, radius studies, the long scipy references, the n = 4 stand-in (its
+#: unrolled Cholesky kernel takes the longest to compile), and the single tests listed in
+#: tests/slow_tests.txt for their measured time (how they were chosen is said there).
 SLOW_MODULES = {"test_sweep_engine.py", "test_paper_fig3.py", "test_radius.py",
                 "test_differential.py"}
-SLOW_TESTS = {
+SLOW_LIST = Path(__file__).with_name("slow_tests.txt")
+
+
+def slow_tests() -> set:
+    """The node ids of tests/slow_tests.txt (comments and blank lines skipped)."""
+    lines = (ln.strip() for ln in SLOW_LIST.read_text().splitlines())
+    return {ln for ln in lines if ln and not ln.startswith("#")}
+
+
+SLOW_TESTS = slow_tests() | {
     "tests/test_closed_loop.py::test_rk4_order_against_dop853",
     "tests/test_closed_loop.py::test_rk4_matches_dop853_over_5s",
     "tests/test_bounds_cli.py::test_sufficiency_smoke_margin_positive_converges",
@@ -65,6 +76,6 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         base = item.nodeid.split("[", 1)[0]
         param = item.nodeid[len(base):]
-        if (item.path.name in SLOW_MODULES or base in SLOW_TESTS
+        if (item.path.name in SLOW_MODULES or base in SLOW_TESTS or item.nodeid in SLOW_TESTS
                 or any(s in param for s in SLOW_PARAMS)):
             item.add_marker(pytest.mark.slow)

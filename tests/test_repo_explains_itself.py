@@ -171,3 +171,27 @@ def test_checks_can_fail(tmp_path):
     bad = citation_problems(fake, text)
     assert len(bad) == 3 and bad[0].startswith("jaxsync/x.py:1:"), bad
     assert bad[2].startswith("jaxsync/x.py:3:"), bad
+
+
+def stale_slow_entries(lines, repo=REPO) -> list:
+    """Entries of tests/slow_tests.txt that no longer name a test: a missing file, or no
+    ``def <name>(`` in it (a renamed or deleted test would silently re-enter the fast subset
+    under its new name, or the list would keep dead lines)."""
+    bad = []
+    for ln in lines:
+        path, _, rest = ln.partition("::")
+        name = rest.split("[", 1)[0]
+        f = repo / path
+        if not (f.is_file() and name and re.search(rf"^\s*def {re.escape(name)}\(", f.read_text(),
+                                                    re.M)):
+            bad.append(ln)
+    return bad
+
+
+def test_slow_list_names_existing_tests():
+    from conftest import slow_tests
+    entries = sorted(slow_tests())
+    assert len(entries) > 50, entries
+    assert not stale_slow_entries(entries)
+    assert stale_slow_entries(["tests/test_nope.py::test_x", "tests/conftest.py::test_gone[a]"]) \
+        == ["tests/test_nope.py::test_x", "tests/conftest.py::test_gone[a]"]

@@ -555,11 +555,10 @@ def test_a9_disk_space_and_default_free_bytes(tmp_path):
 
 #: budget of the CLI's size guard above a plain config error (same interpreter start-up, same
 #: file parsing): the guard must not import jax or build anything.
-GUARD_EXTRA_S = 1.0
 GUARD_EXTRA_RSS_BYTES = 50 * 2**20
 
 
-def _cli_rusage(args, cwd):
+def _cli_rusage(args, cwd, python_opts=()):
     """``python -m jaxsync ARGS`` in a child: (exit code, stderr, wall s, peak RSS bytes)."""
     import os
     import subprocess
@@ -567,7 +566,8 @@ def _cli_rusage(args, cwd):
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     t0 = time.perf_counter()
-    p = subprocess.Popen([sys.executable, "-m", "jaxsync", *map(str, args)], cwd=cwd, env=env,
+    p = subprocess.Popen([sys.executable, *python_opts, "-m", "jaxsync", *map(str, args)],
+                         cwd=cwd, env=env,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     err = p.stderr.read()
     _, status, ru = os.wait4(p.pid, 0)
@@ -576,17 +576,22 @@ def _cli_rusage(args, cwd):
 
 
 def test_a9_cli_size_guard_before_jax(tmp_path):
-    """`jaxsync sweep` of a 1e9-point sweep is refused from the sweep file alone: within 1 s
-    and 50 MB of what a plain config error costs (it used to import jax and build the config
-    first: ~3 s, ~360 MB)."""
+    """`jaxsync sweep` of a 1e9-point sweep is refused from the sweep file alone: jax is never
+    imported, and the peak memory is within 50 MB of what a plain config error costs (it used
+    to import jax and build the config first: ~3 s, ~360 MB). No wall-clock bound: timings
+    belong in benchmarks/, and one failed here under load."""
     huge = _write(tmp_path, HUGE)
     bad = tmp_path / "bad.yaml"
     bad.write_text(HUGE.replace("count: 1", "count: -1"))
-    rc0, err0, t_bad, rss_bad = _cli_rusage(["sweep", bad, "-o", tmp_path / "o"], tmp_path)
+    rc0, err0, _, rss_bad = _cli_rusage(["sweep", bad, "-o", tmp_path / "o"], tmp_path)
     assert rc0 == 2 and "initial.count" in err0, err0
-    rc, err, t_huge, rss_huge = _cli_rusage(["sweep", huge, "-o", tmp_path / "o"], tmp_path)
+    rc, err, _, rss_huge = _cli_rusage(["sweep", huge, "-o", tmp_path / "o"], tmp_path)
     assert rc == 2 and "sweep has 1000000000 points" in err and "--allow-large" in err, err
     assert err.count("\n") == 1
-    assert t_huge - t_bad < GUARD_EXTRA_S, (t_huge, t_bad)
     assert rss_huge - rss_bad < GUARD_EXTRA_RSS_BYTES, (rss_huge, rss_bad)
     assert not (tmp_path / "o").exists()
+    # -X importtime lists every module imported (stderr, one line each, before the error)
+    rc, err, _, _ = _cli_rusage(["sweep", huge, "-o", tmp_path / "o"], tmp_path,
+                                python_opts=("-X", "importtime"))
+    imported = {ln.rsplit("|", 1)[-1].strip() for ln in err.splitlines() if "import time:" in ln}
+    assert rc == 2 and "jaxsync.cli" in imported and "jax" not in imported, sorted(imported)
