@@ -303,9 +303,15 @@ def stiffness_estimate(problem: Problem, gains: Gains, y0: State, T: float, cont
     return max(rhos) if all(math.isfinite(r) for r in rhos) else math.inf
 
 
-def build(cfg: RunConfig, run_index: int = 0) -> Built:
+def build(cfg: RunConfig, run_index: int = 0, *, estimate_rate: bool = True) -> Built:
     """Config -> pytrees. run_index: the run's index for its measurement noise (0 for a single
-    run; ``jaxsync rerun`` passes the sweep's flat index, docs/sampled.md)."""
+    run; ``jaxsync rerun`` passes the sweep's flat index, docs/sampled.md).
+
+    estimate_rate=False skips :func:`stiffness_estimate` where it would decide
+    ``substeps: auto`` of the continuous loop, for a caller that chooses the substeps itself
+    (the sweep engine takes them from the rates of its gain points, docs/performance.md): rho
+    is then NaN and substeps the friction time scale's count alone, a lower bound. The
+    estimate is a Jacobian program and ~25 small calls, about 2 s of a warm sweep's start."""
     dtype = _dtype(cfg)
     plant, model, exact, n = build_robot_team(cfg, dtype)
     p = cfg.robots.count
@@ -330,7 +336,10 @@ def build(cfg: RunConfig, run_index: int = 0) -> Built:
     record_every = math.gcd(n_steps, record_every)  # n_steps must be a multiple (documented)
     rho_fric = friction_rate(problem, y0.q)
     auto = sc.substeps == "auto"
-    if sampling is None:
+    if sampling is None and auto and not estimate_rate:
+        rho = math.nan
+        substeps = choose_substeps(sc.dt, rho_fric)
+    elif sampling is None:
         rho = stiffness_estimate(problem, gains, y0, sc.T, cfg.controller.type)
         substeps = choose_substeps(sc.dt, rho) if auto else int(sc.substeps)
     else:

@@ -175,3 +175,64 @@ def test_stiffness_estimate_is_inf_when_a_rate_is_not_finite():
     assert math.isfinite(stiffness_estimate(b.problem, b.gains, b.y0, 1.0, "observer", samples=2))
     huge = dataclasses.replace(b.gains, mu2=jnp.asarray(1e308))
     assert stiffness_estimate(b.problem, huge, b.y0, 1.0, "observer", samples=2) == math.inf
+
+
+def test_build_without_the_rate_estimate_differs_only_in_rho_and_substeps(monkeypatch):
+    """build(estimate_rate=False), for a caller that chooses ``substeps: auto`` itself (the
+    sweep engine): the stiffness estimate is not run, rho is NaN, substeps is the friction time
+    scale's count alone; every pytree is the one build() gives, bit for bit. Fixed substeps
+    and the sampled-data loop never run the estimate's substep choice, so they are unchanged."""
+    import math
+    from pathlib import Path
+
+    import jax
+    import numpy as np
+
+    import jaxsync.build as B
+    from jaxsync.config import load_run_config
+    from jaxsync.integrate import choose_substeps
+    pair = Path(__file__).resolve().parents[1] / "configs" / "pelican_pair.yaml"
+    cfg = load_run_config(pair, ["simulation.T=1.0"])
+    assert cfg.simulation.substeps == "auto" and cfg.controller.sample_time is None
+    full = B.build(cfg)
+
+    def refuse(*a, **k):
+        raise AssertionError("stiffness_estimate ran")
+    monkeypatch.setattr(B, "stiffness_estimate", refuse)
+    lean = B.build(cfg, estimate_rate=False)
+    assert math.isnan(lean.rho) and full.rho_fric > 0 and lean.rho_fric == full.rho_fric
+    assert lean.substeps == choose_substeps(cfg.simulation.dt, full.rho_fric) <= full.substeps
+    assert lean.substeps_auto
+    for name in ("problem", "gains", "y0", "pattern"):
+        a, b = (jax.tree_util.tree_leaves(getattr(x, name)) for x in (full, lean))
+        assert len(a) == len(b) and all(np.asarray(u).tobytes() == np.asarray(v).tobytes()
+                                        for u, v in zip(a, b)), name
+    with pytest.raises(AssertionError, match="stiffness_estimate ran"):
+        B.build(load_run_config(pair, ["simulation.substeps=2"]), estimate_rate=False)
+    sampled = B.build(load_run_config(pair, ["controller.sample_time=1.0e-3"]), estimate_rate=False)
+    assert math.isfinite(sampled.rho)
+
+
+def test_sweep_with_auto_substeps_skips_the_base_rate_estimate(monkeypatch, tmp_path):
+    """The sweep engine chooses ``substeps: auto`` from its gain points, so it builds the base
+    without the stiffness estimate (a fixed count, or the sampled-data loop, keeps it)."""
+    from pathlib import Path
+
+    import jaxsync.build as B
+    from jaxsync.sweep import engine as E
+    from jaxsync.sweep import spec as S
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_build(cfg, run_index=0, *, estimate_rate=True):
+        seen.append(estimate_rate)
+        raise Stop
+    monkeypatch.setattr(B, "build", fake_build)
+    sweep = Path(__file__).resolve().parents[1] / "tests" / "data" / "sweep_tiny.yaml"
+    for ov, want in ((["engine.substeps=auto"], False), ([], True),
+                     (["engine.substeps=auto", "set.controller.sample_time=1.0e-3"], True)):
+        with pytest.raises(Stop):
+            E.run_sweep(S.load_sweep_config(sweep, ov), tmp_path / f"s{len(seen)}", plot=False)
+        assert seen[-1] is want, ov

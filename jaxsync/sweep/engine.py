@@ -572,6 +572,17 @@ def sweep_inputs(cfg, built, prog=None):
     return paths, pattern, root_key, rho_fric, substeps
 
 
+def build_base(cfg):
+    """The sweep's base config built (jaxsync.build.build). With ``substeps: auto`` on the
+    continuous loop the sweep chooses its substeps from its gain points (sweep_inputs), so the
+    base's own stiffness estimate is skipped (built.rho NaN; built.substeps the friction time
+    scale's count, the lower bound the size check then uses)."""
+    from .. import build as B
+    base = cfg.base
+    chooses = base.simulation.substeps == "auto" and base.controller.sample_time is None
+    return B.build(base, estimate_rate=not chooses)
+
+
 def _program_inputs(cfg, built):
     """(swept paths, coupling pattern, IC root key, rho_fric): what the chunk program needs."""
     from . import spec as S
@@ -611,12 +622,11 @@ def _run_sweep(cfg, out_dir: Path, *, stop, mh_state, argv=(), chunk_size=None,
     (the steps below, each a function); returns the exit code."""
     import jax
 
-    from ..build import build
     from . import spec as S
 
     stream = stream or sys.stderr
     out_dir = Path(out_dir)
-    built = build(cfg.base)
+    built = build_base(cfg)
     S.check_size(cfg, allow_large=allow_large, max_points=max_points, substeps=built.substeps,
                  out_dir=out_dir)
     paths, pattern, root_key, rho_fric = _program_inputs(cfg, built)

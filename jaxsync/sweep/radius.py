@@ -423,10 +423,9 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
     import jax
     import xarray as xr
 
-    from ..build import build
     from . import spec as S
-    from .engine import (compute_chunk, ic_vectors, padded_batch, per_gain_theorem3,
-                         provenance, rows_per_block, sweep_inputs)
+    from .engine import (build_base, compute_chunk, ic_vectors, padded_batch,
+                         per_gain_theorem3, provenance, rows_per_block, sweep_inputs)
     from .store.cf import axis_attrs, cf_attrs
 
     stream = stream or sys.stderr
@@ -443,7 +442,7 @@ def critical_radius_sweep(cfg, out_dir, *, r_min: Optional[float] = None,
                 else _initial_bracket(cfg, r_min, r_max))
     lo0, hi0 = max(lo0, r_min), min(hi0, r_max)
 
-    built = build(cfg.base)
+    built = build_base(cfg)
     paths, pattern, root_key, rho_fric, substeps = sweep_inputs(cfg, built)
     ic_spec = cfg.initial
     nG, nD = S.n_gain_points(cfg), int(ic_spec.count)

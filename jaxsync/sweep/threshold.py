@@ -311,12 +311,11 @@ def threshold_study(cfg, gain: str, out_dir, *, lo: Optional[float] = None,
     import jax
     import xarray as xr
 
-    from ..build import build
     from ..codes import GAIN_AXIS_UNITS
     from ..config import ConfigError
     from . import spec as S
-    from .engine import (compute_chunk, make_chunk_program, per_gain_theorem3, provenance,
-                         sweep_inputs)
+    from .engine import (build_base, compute_chunk, make_chunk_program, per_gain_theorem3,
+                         provenance, sweep_inputs)
     from .radius import classify_status
     from .store.cf import axis_attrs, cf_attrs
 
@@ -334,7 +333,7 @@ def threshold_study(cfg, gain: str, out_dir, *, lo: Optional[float] = None,
     # substeps (auto) chosen over the bracket: the other axes x 8 log-spaced values of G
     cfg_probe = dataclasses.replace(cfg_o, axes=cfg_o.axes + (
         _gain_axis(gpath, np.geomspace(lo, hi, 8)),))
-    built = build(cfg.base)
+    built = build_base(cfg)
     paths, pattern, root_key, rho_fric, substeps = sweep_inputs(cfg_probe, built)
     nG, n_ic = S.n_gain_points(cfg_o), S.n_ic(cfg_o)
     vals = S.gain_values(cfg_o, np.arange(nG))
