@@ -1,7 +1,7 @@
 """Benchmark: sweep throughput of the two-Pelican observer loop (5 s at 1 ms = 5000 RK4 steps).
 
-Trajectory-steps per second (= trajectories x 5000 / run seconds) at batch 1, 100, 1000 and
-10 000, float64 and float32, side by side in one run:
+Trajectory-steps per second (= trajectories x 5000 / run seconds) at batch 1, 10, 100, 1000
+and 10 000 (the batch-efficiency curve), float64 and float32, side by side in one run:
 
 - jaxsync engine kernel: ``jaxsync.sweep.engine.make_chunk_program`` + ``_call`` + ``_rates``,
   the sweep's production path (jit(shard_map(vmap(element))): per element the IC sampler,
@@ -78,7 +78,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
 T, DT, N_STEPS = 5.0, 1e-3, 5000
-BATCHES_FULL = (1, 100, 1000, 10000)
+BATCHES_FULL = (1, 10, 100, 1000, 10000)
 BATCHES_QUICK = (1, 100, 1000)
 SCIPY_BATCHES = (1, 100)
 ENGINE_PER_DEVICE = 1000     # trajectories per device per call (larger batches are chunked):
@@ -805,7 +805,7 @@ def main():
     ap.add_argument("--worker", choices=sorted(WORKERS))
     ap.add_argument("--dtype", default="float64")
     ap.add_argument("--devices", type=int, default=1)
-    ap.add_argument("--batches", default="1,100,1000,10000")
+    ap.add_argument("--batches", default="1,10,100,1000,10000")
     ap.add_argument("--horizon", type=float, default=None, help=argparse.SUPPRESS)  # tests only
     args = ap.parse_args()
     if args.worker:
