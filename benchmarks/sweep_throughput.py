@@ -48,10 +48,10 @@ measurement (/proc/stat minus our own) are recorded: the machine may be shared.
 
     python benchmarks/sweep_throughput.py [--quick] [--one-device-all] [--out FILE.json]
 
---quick: batches 1, 100, 1000 only (about 5-8 minutes); the full run takes about 15 minutes
-(plus 1-2 for the C ceiling builds) on a quiet 2-core machine, without the realistic rows; those
-add about 15-20 minutes (the friction row at batch 10 000 is ~10 of them: 13 RK4 substeps per dt;
-an estimate from a smoke run's rates, not a measurement). --one-device-all: also the 1-device engine at batch 10 000 (+4 min).
+--quick: batches 1, 100, 1000 only (about 5-8 minutes); the full run, every row at batches 1 to
+10 000, took 58 minutes on a 2-core AMD guest (2026-12-21, benchmarks/README.md), 11 of them the
+friction row at batch 10 000 (13 RK4 substeps per dt). --one-device-all: also the 1-device
+engine at batch 10 000 (+4 min).
 --only C: the three C builds alone (a few minutes), written to benchmarks/results/c_ceiling.json.
 --only jaxsync_friction,jaxsync_sampled: the realistic loops alone (the C build and its check
 against numpy_reference still run first).
