@@ -142,7 +142,9 @@ def _probe_writable(out: Path):
     from .codes import EXIT_IO
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".jaxsync_probe"
+        # one name per process: the processes of a multi-host run probe the same folder, and
+        # a shared name let one unlink the other's probe (exit 3, seen under load)
+        probe = out / f".jaxsync_probe.{os.getpid()}"
         with open(probe, "wb") as fh:
             fh.write(b"ok")
         probe.unlink()
