@@ -311,7 +311,8 @@ def build(cfg: RunConfig, run_index: int = 0, *, estimate_rate: bool = True) -> 
     ``substeps: auto`` of the continuous loop, for a caller that chooses the substeps itself
     (the sweep engine takes them from the rates of its gain points, docs/performance.md): rho
     is then NaN and substeps the friction time scale's count alone, a lower bound. The
-    estimate is a Jacobian program and ~25 small calls, about 2 s of a warm sweep's start."""
+    estimate is a Jacobian program and ~25 small calls: measured, 0.4 s of a warm sweep's start
+    and 3 s of a cold one (docs/performance.md)."""
     dtype = _dtype(cfg)
     plant, model, exact, n = build_robot_team(cfg, dtype)
     p = cfg.robots.count
