@@ -316,3 +316,64 @@ def test_a_sampled_sweep_is_one_compiled_program():
     assert prog.fn._cache_size() == 1
     # and the values act: the runs differ (Ts, noise and saturation change the metrics)
     assert np.unique(outs[0]["final_e"]).size == 8
+
+
+# ------------------------------------------------------------------ chunk-size reproducibility
+
+#: XLA:CPU (jaxlib 0.10) compiles a while loop whose estimated bytes accessed are under
+#: ``xla_cpu_small_while_loop_byte_threshold`` (1024 by default) into one kernel, and a larger
+#: one kernel by kernel; the two round differently (fused multiply-adds, docs/performance.md,
+#: "XLA's small-loop threshold"). In the sampled-data loop the per-sample loops cross that size
+#: between ~56 and ~112 rows per device, so the chunk size changes the result bits there.
+_THRESHOLD_FLAG = "xla_cpu_small_while_loop_byte_threshold"
+
+
+def _sampled_rows_at_chunk(cfg, b, prog_rows, n_rows):
+    """Rows 0..n_rows-1 of ``cfg`` computed in chunks of ``prog_rows`` (engine._call, one
+    device, the main run only): the per-run result fields."""
+    from jaxsync.sweep import spec as S
+    from jaxsync.sweep.engine import _call, _pad, make_chunk_program
+    paths = tuple(a.path for a in cfg.axes)
+    prog = make_chunk_program(b, b.pattern, paths, cfg.initial, S.ic_root_key(cfg.initial),
+                              b.rho_fric, prog_rows)
+    g = np.arange(n_rows)
+    vals = S.gain_values(cfg, g // S.n_ic(cfg))
+    V = np.stack([vals[p] for p in paths], axis=-1)
+    c = g.astype(np.int32)
+    outs = []
+    for a in range(0, n_rows, prog_rows):
+        o = _call(prog, _pad(V[a:a + prog_rows], prog_rows), _pad(c[a:a + prog_rows], prog_rows),
+                  b.substeps, b.dtype)
+        outs.append({k: v[:min(prog_rows, n_rows - a)] for k, v in o.items()})
+    return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    _THRESHOLD_FLAG not in __import__("os").environ.get("XLA_FLAGS", ""), strict=True,
+    raises=AssertionError,
+    reason="known defect: with XLA's default small-loop threshold the sampled-data loop's "
+           "result bits depend on the chunk size across ~56-112 rows per device "
+           "(docs/performance.md, \"XLA's small-loop threshold\")")
+def test_sampled_loop_bitwise_over_chunk_sizes_across_the_small_loop_threshold():
+    """The same 160 runs of a sampled-data sweep (1 kHz, Euler observer, ROS2 plant, noise,
+    quantization, torque limits) at 32 rows per call and at 160: every result field equal bit
+    for bit, as the continuous loop is (tests/test_sweep_engine.py, E1/E2). Strict xfail under
+    XLA's default threshold, where it fails; it passes (and then fails as XPASS, to be
+    unmarked) once the threshold is raised above every loop of the program."""
+    from jaxsync.sweep import spec as S
+    raw = dict(name="threshold", base=str(__import__("pathlib").Path(PELICAN).resolve()),
+               set={"robots.friction": None, "controller.sample_time": 0.001,
+                    "controller.observer_discretization": "euler",
+                    "simulation.dt": 0.002, "simulation.T": 0.2, "verdict.window": 0.1,
+                    "measurement.noise_std": 5e-5, "measurement.encoder_counts": 65536,
+                    "actuator.tau_max": [[50.0, 15.0], [50.0, 15.0]]},
+               axes={"gains.mu2": {"linspace": [3000.0, 10000.0, 40]}},
+               initial=dict(family="full", count=4, radii=[0.5], seed=0),
+               engine=dict(chunk_size=32))
+    cfg = S.sweep_from_mapping(raw, base_dir=".")
+    b = build(cfg.base)
+    small = _sampled_rows_at_chunk(cfg, b, 32, 160)
+    large = _sampled_rows_at_chunk(cfg, b, 160, 160)
+    diff = [k for k in small if small[k].tobytes() != large[k].tobytes()]
+    assert not diff, f"fields whose bits differ between 32 and 160 rows per call: {diff}"
