@@ -320,11 +320,11 @@ def test_a_sampled_sweep_is_one_compiled_program():
 
 # ------------------------------------------------------------------ chunk-size reproducibility
 
-#: XLA:CPU (jaxlib 0.10) compiles a while loop whose estimated bytes accessed are under
-#: ``xla_cpu_small_while_loop_byte_threshold`` (1024 by default) into one kernel, and a larger
-#: one kernel by kernel; the two round differently (fused multiply-adds, docs/performance.md,
-#: "XLA's small-loop threshold"). In the sampled-data loop the per-sample loops cross that size
-#: between ~56 and ~112 rows per device, so the chunk size changes the result bits there.
+#: From ~112 rows per device on, XLA:CPU (jaxlib 0.10) splits the sampled loop's large plant
+#: fusion into parallel tasks (its cost model passes a threshold), and the split fusion rounds
+#: differently in every row: chunks of up to 56 rows per device agree with each other, and so
+#: do chunks of 112 or more, but not the two groups (docs/performance.md, "XLA's small-loop
+#: threshold"). Compiling every time loop whole (a raised small-loop threshold) removes it.
 _THRESHOLD_FLAG = "xla_cpu_small_while_loop_byte_threshold"
 
 
@@ -353,7 +353,7 @@ def _sampled_rows_at_chunk(cfg, b, prog_rows, n_rows):
     _THRESHOLD_FLAG not in __import__("os").environ.get("XLA_FLAGS", ""), strict=True,
     raises=AssertionError,
     reason="known defect: with XLA's default small-loop threshold the sampled-data loop's "
-           "result bits depend on the chunk size across ~56-112 rows per device "
+           "result bits differ between chunks of up to 56 and of 112 or more rows per device "
            "(docs/performance.md, \"XLA's small-loop threshold\")")
 def test_sampled_loop_bitwise_over_chunk_sizes_across_the_small_loop_threshold():
     """The same 160 runs of a sampled-data sweep (1 kHz, Euler observer, ROS2 plant, noise,
