@@ -323,8 +323,8 @@ def test_a_sampled_sweep_is_one_compiled_program():
 #: From ~112 rows per device on, XLA:CPU (jaxlib 0.10) splits the sampled loop's large plant
 #: fusion into parallel tasks (its cost model passes a threshold), and the split fusion rounds
 #: differently in every row: chunks of up to 56 rows per device agree with each other, and so
-#: do chunks of 112 or more, but not the two groups (docs/performance.md, "XLA's small-loop
-#: threshold"). Compiling every time loop whole (a raised small-loop threshold) removes it.
+#: do chunks of 112 or more, but not the two groups. Compiling every time loop whole (a raised
+#: small-loop threshold) removes it (docs/performance.md, "XLA's small-loop threshold").
 _THRESHOLD_FLAG = "xla_cpu_small_while_loop_byte_threshold"
 
 
