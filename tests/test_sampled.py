@@ -359,8 +359,9 @@ def test_sampled_loop_bitwise_over_chunk_sizes_across_the_small_loop_threshold()
     """The same 160 runs of a sampled-data sweep (1 kHz, Euler observer, ROS2 plant, noise,
     quantization, torque limits) at 32 rows per call and at 160: every result field equal bit
     for bit, as the continuous loop is (tests/test_sweep_engine.py, E1/E2). Strict xfail under
-    XLA's default threshold, where it fails; it passes (and then fails as XPASS, to be
-    unmarked) once the threshold is raised above every loop of the program."""
+    XLA's default threshold, where it fails; a plain test, which passes, when XLA_FLAGS raises
+    the threshold above every loop of the program; an XPASS (a failure, to be unmarked) if a
+    future XLA no longer changes the bits by default."""
     from jaxsync.sweep import spec as S
     raw = dict(name="threshold", base=str(__import__("pathlib").Path(PELICAN).resolve()),
                set={"robots.friction": None, "controller.sample_time": 0.001,
