@@ -10,7 +10,8 @@ and 10 000 (the batch-efficiency curve), float64 and float32, side by side in on
   ``configs/pelican_pair.yaml`` with friction off (T = 5 s, dt = 1 ms, 1 substep, mu2 swept per
   element); rule-v2 confirmation runs are not part of it. Run with one host device per core
   (what ``jaxsync sweep`` sets on CPU: ``--xla_force_host_platform_device_count``) and with 1
-  device; at most 1000 trajectories per device call (larger batches are chunked).
+  device, under jaxsync's XLA loop options (``jaxsync.runtime.LOOP_FLAGS``, unless XLA_FLAGS
+  sets them); at most 1000 trajectories per device call (larger batches are chunked).
 - the realistic loops (``REALISTIC``), the same production path at the same batches, T, dt, mu2
   axis and IC family, on the CLI device count, float64 (``--realistic-float32``: also float32):
   ``jaxsync_friction``: ``configs/pelican_pair.yaml`` as shipped, its friction (3) on and
@@ -275,7 +276,9 @@ def _jax_setup(devices):
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
              if "xla_force_host_platform_device_count" not in f]
     flags.append(f"--xla_force_host_platform_device_count={devices}")
-    os.environ["XLA_FLAGS"] = " ".join(flags)
+    # the loop options every jaxsync command runs with (unless XLA_FLAGS sets them itself)
+    from jaxsync.runtime import with_loop_flags
+    os.environ["XLA_FLAGS"] = with_loop_flags(" ".join(flags))
     import jax
     jax.config.update("jax_enable_x64", True)   # as the CLI; float32 runs use float32 arrays
     return jax

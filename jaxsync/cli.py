@@ -337,7 +337,7 @@ class _Interrupted(Exception):
 
 
 def cmd_sweep(args) -> int:
-    from .runtime import default_cpu_devices, setup_jax
+    from .runtime import default_xla_flags, setup_jax
     from .sweep import spec as S
     distributed = _check_distributed_args(args)
     _check_regular_file(args.sweep, "sweep file")
@@ -353,7 +353,7 @@ def cmd_sweep(args) -> int:
     _early_signal_check()
     if args.devices:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
-    default_cpu_devices()
+    default_xla_flags()
     setup_jax()
     _early_signal_check()
     if distributed:
@@ -392,7 +392,7 @@ def _start_study(args, out: Path) -> None:
     _probe_writable(out)
     if args.devices:
         os.environ["JAXSYNC_DEVICES"] = str(args.devices)
-    default_cpu_devices()
+    default_xla_flags()
     setup_jax()
     _early_signal_check()
     from .sweep.store import signals
@@ -400,7 +400,7 @@ def _start_study(args, out: Path) -> None:
 
 
 def cmd_radius(args) -> int:
-    from .runtime import default_cpu_devices, setup_jax
+    from .runtime import default_xla_flags, setup_jax
     from .sweep.spec import load_sweep_config
     if args.r_min is not None and args.r_max is not None and not args.r_min < args.r_max:
         raise CliError(f"--r-min {args.r_min:g} must be below --r-max {args.r_max:g}")
@@ -491,7 +491,7 @@ def cmd_check(args) -> int:
 
 
 def cmd_threshold(args) -> int:
-    from .runtime import default_cpu_devices, setup_jax
+    from .runtime import default_xla_flags, setup_jax
     from .sweep.spec import load_sweep_config
     if args.lo is not None and args.hi is not None and not args.lo < args.hi:
         raise CliError(f"--lo {args.lo:g} must be below --hi {args.hi:g}")
@@ -803,6 +803,10 @@ _CURRENT = {"args": None}
 
 
 def main(argv=None) -> int:
+    # Every command compiles with jaxsync's XLA loop options (jaxsync.runtime.LOOP_FLAGS):
+    # set before any command's imports can load jax.
+    from .runtime import use_loop_flags
+    use_loop_flags()
     # Signal handlers first (before argparse, jax or numpy): a SIGINT/SIGTERM at any moment is
     # recorded (sweep, radius: acted on at the next check; a second one stops at once) and
     # ends in one line and exit 130/143, never in a silent kill or a swallowed exception.

@@ -20,8 +20,8 @@ GALLERY = ROOT / "sweeps" / "gallery"
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     work = Path(argv[0]) if argv else Path("runs") / "gallery"
-    from .runtime import default_cpu_devices, setup_jax
-    default_cpu_devices()
+    from .runtime import default_xla_flags, setup_jax
+    default_xla_flags()
     setup_jax()
     from .cli import main as cli_main
     GALLERY.mkdir(parents=True, exist_ok=True)

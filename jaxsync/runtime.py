@@ -1,13 +1,13 @@
 """Process set-up and the small I/O helpers every entry point shares (no jax import at load).
 
-- :func:`default_cpu_devices` and :func:`setup_jax`: what a command line entry point does
-  before any computation (one CPU host device per core, float64, the persistent compilation
-  cache). The library itself never flips these settings; the CLI, the scripts and the tests do.
+- :func:`default_xla_flags` and :func:`setup_jax`: what a command line entry point does
+  before any computation (XLA's loop options, one CPU host device per core, float64, the
+  persistent compilation cache). The library itself never flips these settings; the CLI, the scripts and the tests do.
 - :func:`atomic_write`: the one way jaxsync writes a file that must never be seen half written.
 - :func:`json_float` / :func:`json_safe`: numbers made safe for strict JSON.
 
 This module imports nothing from jaxsync and jax only inside :func:`setup_jax`, so that it can
-run before jax is imported (the host device count must be set first).
+run before jax is imported (XLA_FLAGS must be set first).
 """
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ import threading
 from pathlib import Path
 
 
-__all__ = ["CACHE_ENV", "DEVICES_ENV", "default_cache_dir", "default_cpu_devices", "setup_jax",
+__all__ = ["CACHE_ENV", "DEVICES_ENV", "LOOP_FLAGS", "default_cache_dir", "default_xla_flags",
+           "with_loop_flags", "use_loop_flags", "setup_jax",
            "fsync_dir", "current_umask", "atomic_write", "json_float", "json_safe"]
 
 #: Environment variable naming the persistent compilation cache folder.
@@ -34,22 +35,58 @@ def default_cache_dir() -> str:
     return os.environ.get(CACHE_ENV, str(Path.home() / ".cache" / "jaxsync" / "xla"))
 
 
-def default_cpu_devices() -> None:
-    """On CPU, XLA runs one host device on about one core: expose one device per core so each
-    chunk is sharded over all of them. Must happen before jax is imported (it does nothing
-    once it is); an explicit XLA_FLAGS device count or JAXSYNC_DEVICES wins."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" in flags or "jax" in sys.modules:
+#: XLA options every jaxsync entry point runs with
+#: (docs/performance.md, "XLA's small-loop threshold"). (1) Compile every while loop into one kernel: XLA:CPU does so only for loops
+#: under 1 024 bytes of estimated traffic, which no jaxsync time loop is, and otherwise runs
+#: each step as a few hundred kernel launches (the chunk programs 1.3-3.6x faster, and the
+#: sampled-data loop's results no longer depend on the chunk size). (2) No loop-invariant code
+#: motion: under (1) the invariants it hoists out of the time loops were merged in the
+#: multi-device program and not in the one-device program, whose results then rounded
+#: differently (measured); recomputed in the loop they cost nothing measurable.
+LOOP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold="
+              "1000000000000000",
+              "--xla_disable_hlo_passes=while-loop-invariant-code-motion")
+#: The XLA_FLAGS options that LOOP_FLAGS set: a user's own value of either wins.
+LOOP_FLAG_KEYS = ("xla_backend_extra_options", "xla_disable_hlo_passes")
+
+
+def with_loop_flags(flags: str) -> str:
+    """XLA_FLAGS text ``flags`` with :data:`LOOP_FLAGS` added, unless it sets either option
+    itself (then it is returned as it is: the user's choice wins, and results may round
+    differently from jaxsync's default)."""
+    if any(k in flags for k in LOOP_FLAG_KEYS):
+        return flags
+    return " ".join([flags, *LOOP_FLAGS]).strip()
+
+
+def use_loop_flags() -> None:
+    """Add :data:`LOOP_FLAGS` to XLA_FLAGS (see :func:`with_loop_flags`) while jax is not
+    imported yet (XLA reads the variable once; afterwards this does nothing)."""
+    if "jax" not in sys.modules:
+        os.environ["XLA_FLAGS"] = with_loop_flags(os.environ.get("XLA_FLAGS", ""))
+
+
+def default_xla_flags() -> None:
+    """Set XLA_FLAGS for a jaxsync process: :data:`LOOP_FLAGS` (see :func:`with_loop_flags`)
+    and, on CPU, one host device per core so each chunk is sharded over all of them (XLA runs
+    one host device on about one core; an explicit XLA_FLAGS device count or JAXSYNC_DEVICES
+    wins). Must happen before jax is imported (it does nothing once it is)."""
+    if "jax" in sys.modules:
         return
-    n = os.environ.get(DEVICES_ENV) or str(len(os.sched_getaffinity(0))
-                                           if hasattr(os, "sched_getaffinity")
-                                           else os.cpu_count() or 1)
-    os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
+    flags = with_loop_flags(os.environ.get("XLA_FLAGS", ""))
+    if "xla_force_host_platform_device_count" not in flags:
+        n = os.environ.get(DEVICES_ENV) or str(len(os.sched_getaffinity(0))
+                                               if hasattr(os, "sched_getaffinity")
+                                               else os.cpu_count() or 1)
+        flags = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
+    os.environ["XLA_FLAGS"] = flags
 
 
 def setup_jax(cache_dir: str | None = None) -> None:
-    """float64 and the persistent compilation cache, before any computation. A cache that
-    cannot be created is skipped (it is an optimisation; a run never fails for it)."""
+    """XLA's loop options (:data:`LOOP_FLAGS`, when jax is not imported yet), float64 and the
+    persistent compilation cache, before any computation. A cache that cannot be created is
+    skipped (it is an optimisation; a run never fails for it)."""
+    use_loop_flags()
     import jax
     jax.config.update("jax_enable_x64", True)
     cache = cache_dir or default_cache_dir()

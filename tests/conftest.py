@@ -1,13 +1,19 @@
-"""Test-wide settings: float64, strict dtype promotion, the persistent compilation cache.
+"""Test-wide settings: XLA's loop options, float64, strict dtype promotion, the persistent
+compilation cache.
 
 The library never flips these; tests and the CLI do (jaxsync.runtime.setup_jax).
 """
+import os
 from pathlib import Path
 
-import jax
-import pytest
+from jaxsync.runtime import setup_jax, with_loop_flags
 
-from jaxsync.runtime import setup_jax
+# before jax is imported: the loop options the CLI runs with (jaxsync.runtime.LOOP_FLAGS), so
+# that in-process results are the CLI's bit for bit
+os.environ["XLA_FLAGS"] = with_loop_flags(os.environ.get("XLA_FLAGS", ""))
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 setup_jax()      # float64 and the persistent compilation cache, as the CLI does
 jax.config.update("jax_numpy_dtype_promotion", "strict")

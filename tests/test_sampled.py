@@ -322,10 +322,10 @@ def test_a_sampled_sweep_is_one_compiled_program():
 
 #: From ~112 rows per device on, XLA:CPU (jaxlib 0.10) splits the sampled loop's large plant
 #: fusion into parallel tasks (its cost model passes a threshold), and the split fusion rounds
-#: differently in every row: chunks of up to 56 rows per device agree with each other, and so
-#: do chunks of 112 or more, but not the two groups. Compiling every time loop whole (a raised
-#: small-loop threshold) removes it (docs/performance.md, "XLA's small-loop threshold").
-_THRESHOLD_FLAG = "xla_cpu_small_while_loop_byte_threshold"
+#: differently in every row: under XLA's default options chunks of up to 56 rows per device
+#: agree with each other, and so do chunks of 112 or more, but not the two groups. Compiling
+#: every time loop whole (jaxsync.runtime.LOOP_FLAGS, which the CLI and these tests run with)
+#: removes it (docs/performance.md, "XLA's small-loop threshold").
 
 
 def _sampled_rows_at_chunk(cfg, b, prog_rows, n_rows):
@@ -349,19 +349,15 @@ def _sampled_rows_at_chunk(cfg, b, prog_rows, n_rows):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    _THRESHOLD_FLAG not in __import__("os").environ.get("XLA_FLAGS", ""), strict=True,
-    raises=AssertionError,
-    reason="known defect: with XLA's default small-loop threshold the sampled-data loop's "
-           "result bits differ between chunks of up to 56 and of 112 or more rows per device "
-           "(docs/performance.md, \"XLA's small-loop threshold\")")
 def test_sampled_loop_bitwise_over_chunk_sizes_across_the_small_loop_threshold():
     """The same 160 runs of a sampled-data sweep (1 kHz, Euler observer, ROS2 plant, noise,
     quantization, torque limits) at 32 rows per call and at 160: every result field equal bit
-    for bit, as the continuous loop is (tests/test_sweep_engine.py, E1/E2). Strict xfail under
-    XLA's default threshold, where it fails; a plain test, which passes, when XLA_FLAGS raises
-    the threshold above every loop of the program; an XPASS (a failure, to be unmarked) if a
-    future XLA no longer changes the bits by default."""
+    for bit, as the continuous loop is (tests/test_sweep_engine.py, E1/E2). It fails under
+    XLA's default loop options (measured, jaxlib 0.10.2: the strict expected failure this test
+    was until jaxsync.runtime.LOOP_FLAGS became the default)."""
+    from jaxsync.runtime import LOOP_FLAGS
+    assert all(f in __import__("os").environ["XLA_FLAGS"] for f in LOOP_FLAGS), (
+        "the tests run with jaxsync's loop options (tests/conftest.py); XLA_FLAGS overrides them")
     from jaxsync.sweep import spec as S
     raw = dict(name="threshold", base=str(__import__("pathlib").Path(PELICAN).resolve()),
                set={"robots.friction": None, "controller.sample_time": 0.001,

@@ -58,6 +58,7 @@ import pytest
 from jaxsync.build import build
 from jaxsync.cli import main
 from jaxsync.codes import RESULT_FIELDS, Status
+from jaxsync.runtime import with_loop_flags
 from jaxsync.sweep import engine as E
 from jaxsync.sweep import spec as S
 from jaxsync.sweep.engine import compute_chunk, element_gains, make_chunk_program
@@ -131,7 +132,7 @@ def assert_layout_close(a: dict, b: dict, fields=RESULT_FIELDS, rtol=LAYOUT_RTOL
 def sub_env(n_devices: int) -> dict:
     env = dict(os.environ)
     env.pop("JAXSYNC_DEVICES", None)
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={n_devices}"
+    env["XLA_FLAGS"] = with_loop_flags(f"--xla_force_host_platform_device_count={n_devices}")
     return env
 
 

@@ -701,7 +701,7 @@ def run_radius(cfg, out_dir, *, r_min: Optional[float] = None, r_max: Optional[f
     table on ``stream``, the figures into ``out_dir/figures`` (unless ``plot`` is False).
     Returns the exit code (0). Bad options raise ConfigError (exit 2). jax must already be
     set up (x64, CPU device count: :func:`jaxsync.runtime.setup_jax` /
-    :func:`~jaxsync.runtime.default_cpu_devices`).
+    :func:`~jaxsync.runtime.default_xla_flags`).
     Not resumable: an interrupted study writes nothing (radius.nc is replaced atomically)."""
     stream = stream or sys.stderr
     res = critical_radius_sweep(cfg, out_dir, r_min=r_min, r_max=r_max, rtol=rtol,

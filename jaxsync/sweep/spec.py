@@ -114,8 +114,9 @@ THROUGHPUT_STEPS_PER_S = 2.0e6
 #: traced argument of the chunk program (it was folded in as a constant; round-off level).
 #: 4 = the per-trajectory sums (IC direction norm, ISE over robots, decay-rate fit) are
 #: fixed-order adds (jaxsync/_fixed_order.py) instead of XLA row reductions, whose order
-#: depended on the batch size (round-off level).
-FINGERPRINT_VERSION = 4
+#: depended on the batch size (round-off level). 5 = every time loop compiled whole, without
+#: loop-invariant code motion (jaxsync.runtime.LOOP_FLAGS; round-off level).
+FINGERPRINT_VERSION = 5
 
 _SCALE_META = dict(kind="float", check="positive", max=1e100,
                    max_why="larger factors overflow float64 in the closed loop",

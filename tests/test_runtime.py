@@ -1,0 +1,47 @@
+"""XLA's loop options (jaxsync.runtime.LOOP_FLAGS; docs/performance.md, "XLA's small-loop
+threshold"): added to XLA_FLAGS by every entry point unless the user sets the options, and
+honoured by the jaxlib in use."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from jaxsync.runtime import LOOP_FLAGS, with_loop_flags
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_with_loop_flags_adds_both_and_respects_the_users_own():
+    assert with_loop_flags("") == " ".join(LOOP_FLAGS)
+    dev = "--xla_force_host_platform_device_count=3"
+    assert with_loop_flags(dev).split() == [dev, *LOOP_FLAGS]
+    for own in ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1",
+                "--xla_disable_hlo_passes=algsimp"):
+        assert with_loop_flags(f"{dev} {own}") == f"{dev} {own}"     # the user's choice wins
+
+
+def test_the_tests_compile_time_loops_whole():
+    """The options reach XLA (conftest sets them before jax starts): a while loop of this
+    process is compiled into one kernel (XLA:CPU marks it ``xla_cpu_small_call``; under its
+    default threshold this loop, 8 KiB of state, is not: verified)."""
+    assert all(f in os.environ["XLA_FLAGS"] for f in LOOP_FLAGS)
+    f = lambda x: jax.lax.fori_loop(0, 100, lambda i, y: jnp.sin(y) * 1.01 + y, x)  # noqa: E731
+    assert "xla_cpu_small_call" in jax.jit(f).lower(jnp.ones((256, 4))).compile().as_text()
+
+
+def test_the_command_line_sets_them_before_any_command_loads_jax():
+    """``jaxsync`` (cli.main) adds the options first; ``jaxsync optimize`` and ``rerun`` load
+    jax while reading their inputs, before setup_jax, so setup_jax alone would be too late."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    code = ("import os, sys\n"
+            "from jaxsync.cli import main\n"
+            "rc = main(['optimize', 'no-such-file.yaml'])\n"
+            "print(rc, 'jax' in sys.modules, os.environ.get('XLA_FLAGS', ''))\n")
+    p = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rc, _, flags = p.stdout.strip().splitlines()[-1].split(" ", 2)
+    assert rc != "0" and flags.split() == list(LOOP_FLAGS)
