@@ -82,11 +82,22 @@ def velocity_bound(traj, t_max: float, samples: int = 20001) -> float:
 
     For a Sinusoids trajectory the periodic supremum is bounded by sum |amp * freq| per joint;
     sampling is used for all kinds so the value is the attained supremum, not a loose bound.
+    The value is cached on disk beside the model constants (docs/bounds.md, "Model
+    constants"), keyed by a content hash of the trajectory, t_max and samples: the sampling and
+    refinement cost about a second of every sweep.
     """
-    from scipy.optimize import minimize_scalar
-
     if isinstance(traj, Constant):
         return 0.0
+    from .bounds.constants import disk_cached
+    leaves, treedef = jax.tree_util.tree_flatten(traj)
+    parts = ("velocity_bound", type(traj).__name__, str(treedef),
+             *(np.asarray(x).tobytes() for x in leaves), float(t_max).hex(), str(int(samples)))
+    return disk_cached(parts, lambda: _velocity_bound(traj, t_max, samples), float.hex,
+                       float.fromhex, prefix="V_M-")
+
+
+def _velocity_bound(traj, t_max: float, samples: int) -> float:
+    from scipy.optimize import minimize_scalar
     speed = jax.jit(jax.vmap(lambda t: jnp.linalg.norm(traj.evaluate(t)[1])))
     ts = np.linspace(0.0, t_max, samples)
     v = np.asarray(speed(jnp.asarray(ts)))

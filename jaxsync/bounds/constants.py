@@ -341,7 +341,8 @@ def team_model_constants(robots, V_M: float, q_range=None, p: int | None = None,
     return out
 
 
-#: Environment variable that turns the on-disk cache of model constants off (any non-empty value).
+#: Environment variable that turns the on-disk cache of model constants (and of the velocity
+#: bound V_M) off (any non-empty value).
 NO_CONSTANTS_CACHE_ENV = "JAXSYNC_NO_CONSTANTS_CACHE"
 
 
@@ -365,13 +366,15 @@ def _source_digest() -> str:
 _SOURCE_DIGEST = None
 
 
-def _disk_cached(key, V_M: float, compute) -> ModelConstants:
-    """The model constants of one robot from the on-disk cache (next to the XLA compilation
-    cache, docs/bounds.md "Model constants"), or computed and stored there. The sampled search
-    costs seconds per robot and gives the same numbers for the same robot, range, settings,
-    velocity bound, default float type and code, so those are the key: its content hash. A
-    missing, unreadable or corrupt entry is recomputed; a cache that cannot be written is
-    skipped (it is an optimisation; a run never fails for it)."""
+def disk_cached(parts, compute, encode, decode, prefix: str = ""):
+    """``compute()`` from the on-disk cache of constants (``constants/`` next to the XLA
+    compilation cache, docs/bounds.md "Model constants"), or computed and stored there.
+    ``parts`` (bytes or str) identify the value; the key is their content hash with the
+    default float type and the package's source. ``encode(value)`` gives what is stored (JSON),
+    ``decode(stored)`` the value back (a KeyError, ValueError or TypeError there counts as a
+    corrupt entry). A missing, unreadable or corrupt entry is recomputed; a cache that cannot be
+    written is skipped (it is an optimisation; a run never fails for it);
+    ``JAXSYNC_NO_CONSTANTS_CACHE`` turns it off."""
     import hashlib
     import json
     import os
@@ -381,25 +384,32 @@ def _disk_cached(key, V_M: float, compute) -> ModelConstants:
     if os.environ.get(NO_CONSTANTS_CACHE_ENV):
         return compute()
     h = hashlib.sha256()
-    for part in (*key[:2], *key[2], key[3] or b"", repr(key[4]), float(V_M).hex(),
-                 str(jnp.asarray(0.0).dtype), _source_digest()):
+    for part in (*parts, str(jnp.asarray(0.0).dtype), _source_digest()):
         h.update(part if isinstance(part, bytes) else str(part).encode())
         h.update(b"\0")
-    path = Path(default_cache_dir()).parent / "constants" / f"{h.hexdigest()}.json"
+    path = Path(default_cache_dir()).parent / "constants" / f"{prefix}{h.hexdigest()}.json"
     try:
-        d = json.loads(path.read_text())
-        return ModelConstants(M_m=float(d["M_m"]), M_M=float(d["M_M"]), C_M=float(d["C_M"]),
-                              M_pM=float(d["M_pM"]), V_M=float(d["V_M"]),
-                              method=d["method"])
+        return decode(json.loads(path.read_text()))
     except (OSError, ValueError, KeyError, TypeError):
         pass
-    mc = compute()
+    value = compute()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, json.dumps(mc.to_dict()))
+        atomic_write(path, json.dumps(encode(value)))
     except (OSError, TypeError, ValueError):
         pass
-    return mc
+    return value
+
+
+def _disk_cached(key, V_M: float, compute) -> ModelConstants:
+    """The model constants of one robot through :func:`disk_cached`. The sampled search costs
+    seconds per robot and gives the same numbers for the same robot, range, settings, velocity
+    bound, default float type and code, so those are the key."""
+    def decode(d):
+        return ModelConstants(M_m=float(d["M_m"]), M_M=float(d["M_M"]), C_M=float(d["C_M"]),
+                              M_pM=float(d["M_pM"]), V_M=float(d["V_M"]), method=d["method"])
+    return disk_cached((*key[:2], *key[2], key[3] or b"", repr(key[4]), float(V_M).hex()),
+                       compute, lambda mc: mc.to_dict(), decode)
 
 
 #: max over unit x of ||[[-x2, -(x1 + x2)], [x1, 0]]||_2 for the Pelican (docs/bounds.md).
