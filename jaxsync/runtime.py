@@ -2,7 +2,8 @@
 
 - :func:`default_xla_flags` and :func:`setup_jax`: what a command line entry point does
   before any computation (XLA's loop options, one CPU host device per core, float64, the
-  persistent compilation cache). The library itself never flips these settings; the CLI, the scripts and the tests do.
+  persistent compilation cache). The library itself never flips these settings; the CLI,
+  the scripts and the tests do.
 - :func:`atomic_write`: the one way jaxsync writes a file that must never be seen half written.
 - :func:`json_float` / :func:`json_safe`: numbers made safe for strict JSON.
 
@@ -36,13 +37,14 @@ def default_cache_dir() -> str:
 
 
 #: XLA options every jaxsync entry point runs with
-#: (docs/performance.md, "XLA's small-loop threshold"). (1) Compile every while loop into one kernel: XLA:CPU does so only for loops
-#: under 1 024 bytes of estimated traffic, which no jaxsync time loop is, and otherwise runs
-#: each step as a few hundred kernel launches (the chunk programs 1.3-3.6x faster, and the
-#: sampled-data loop's results no longer depend on the chunk size). (2) No loop-invariant code
-#: motion: under (1) the invariants it hoists out of the time loops were merged in the
-#: multi-device program and not in the one-device program, whose results then rounded
-#: differently (measured); recomputed in the loop they cost nothing measurable.
+#: (docs/performance.md, "XLA's small-loop threshold").
+#: (1) Compile every while loop into one kernel: XLA:CPU does so only for loops under 1 024
+#: bytes of estimated traffic, which no jaxsync time loop is, and otherwise runs each step as
+#: a few hundred kernel launches (the chunk programs 1.3-3.6x faster, and the sampled-data
+#: loop's results no longer depend on the chunk size). (2) No loop-invariant code motion:
+#: under (1) the invariants it hoists out of the time loops were merged in the multi-device
+#: program and not in the one-device program, whose results then rounded differently
+#: (measured); recomputed in the loop they cost nothing measurable.
 LOOP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold="
               "1000000000000000",
               "--xla_disable_hlo_passes=while-loop-invariant-code-motion")
