@@ -815,7 +815,7 @@ def main(argv=None) -> int:
     if installed and argv is None:      # a process: "stop at once" is an immediate exit
         signals.set_hard_stop(lambda signum: _interrupt_line(_CURRENT["args"], signum))
     try:
-        return _main(argv)
+        code = _main(argv)
     finally:
         # The outcome is decided: a late signal must not print a second line or a traceback.
         # A process (argv None) keeps the recording handlers until it exits; an in-process
@@ -825,6 +825,39 @@ def main(argv=None) -> int:
             signals.uninstall()
         elif installed:
             signals.ignore()   # process exit: the interpreter's teardown would reset SIG_DFL
+    if argv is None:
+        _exit_now(code)
+    return code
+
+
+def _exit_now(code: int) -> None:
+    """End a finished jaxsync process without the interpreter's teardown when that is safe.
+
+    The teardown frees every compiled XLA executable one by one (jax's exit hook clears the
+    backends): about 1 s after a sweep, measured (docs/performance.md, "The main job,
+    measured"). By the time a command returns its exit code everything it writes has been
+    written atomically and fsynced, so the process flushes its streams and logging and leaves
+    with ``os._exit``. Not in a multi-process run (jax.distributed's own exit hook tells the
+    coordination service this process is done) and not where jax never started a backend
+    (nothing to free: the normal exit is as fast)."""
+    jax = sys.modules.get("jax")
+    if jax is None:
+        return
+    try:
+        from jax._src import distributed, xla_bridge
+        if not xla_bridge.backends_are_initialized() or distributed.global_state.client is not None:
+            return
+    except Exception:   # noqa: BLE001  (jax internals moved: exit the ordinary way)
+        return
+    import logging
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:   # noqa: BLE001  (a closed pipe: nothing more can be said)
+            pass
+    # as sys.exit would: None is success, an int is the status
+    os._exit(0 if code is None else code if isinstance(code, int) else 1)
 
 
 def _main(argv) -> int:

@@ -78,3 +78,32 @@ def test_off_switches_return_the_program_itself(cache_dir, monkeypatch):
     assert T.cached(fn, None, "chunk") is fn                  # callers without an identity
     monkeypatch.setenv(T.NO_TRACE_CACHE_ENV, "1")
     assert T.cached(fn, "sweep-A", "chunk") is fn
+
+
+@pytest.mark.parametrize("through_cache", [True, False])
+def test_prepare_in_a_thread_compiles_once_and_the_call_reuses_it(cache_dir, caplog,
+                                                                  through_cache, monkeypatch):
+    """The sweep compiles its chunk program in a background thread (engine.PreparedProgram,
+    via prepare): the later call in the main thread must run that executable (no second
+    compile) and give bitwise the results of the plain program."""
+    import threading
+    direct = _bits(_program()(*_args()))
+    if not through_cache:
+        monkeypatch.setenv(T.NO_TRACE_CACHE_ENV, "1")
+    c = T.cached(_program(), "sweep-A", "chunk")
+    prepare = c.prepare if through_cache else (lambda *a: c.lower(*a).compile())
+    args = _args()
+    old = jax.config.jax_log_compiles
+    jax.config.update("jax_log_compiles", True)
+    try:
+        with caplog.at_level(logging.WARNING, logger="jax._src.dispatch"):
+            t = threading.Thread(target=prepare, args=args)
+            t.start()
+            t.join()
+            n_prepared = caplog.text.count("Finished XLA compilation")
+            out = _bits(c(*args))
+            n_after = caplog.text.count("Finished XLA compilation")
+    finally:
+        jax.config.update("jax_log_compiles", old)
+    assert n_prepared >= 1 and n_after == n_prepared
+    assert out == direct

@@ -275,14 +275,64 @@ def _shard_program(element, rate, consts, chunk_size: int, devices=None,
                         rate_consts=jax.device_put(consts, devices[0]))
 
 
-def _call(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps: int, dtype):
-    """Run the program on one padded batch at ``substeps`` RK4 steps per dt; numpy out."""
+def _call_args(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps: int, dtype):
+    """The chunk program's arguments for one padded batch, placed as every call places them
+    (the one definition: prepare_program compiles for exactly these)."""
     import jax
     import jax.numpy as jnp
     args = jax.device_put((jnp.asarray(vals, dtype), jnp.asarray(c, jnp.int32)), prog.sharding)
     sub = jax.device_put(jnp.asarray(int(substeps), jnp.int32), prog.replicated)
-    out = prog.fn(*args, sub, prog.consts)
+    return (*args, sub, prog.consts)
+
+
+def _call(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps: int, dtype):
+    """Run the program on one padded batch at ``substeps`` RK4 steps per dt; numpy out."""
+    out = prog.fn(*_call_args(prog, vals, c, substeps, dtype))
     return {k: np.array(v) for k, v in out.items()}  # writable copies (rule v2 edits them)
+
+
+def prepare_program(prog: ChunkProgram, n_axes: int, dtype) -> None:
+    """Trace (or load) and compile the chunk program for its one batch shape without running
+    it: the first chunk then starts at once (see PreparedProgram)."""
+    C = prog.chunk_size
+    args = _call_args(prog, np.zeros((C, n_axes)), np.zeros(C, np.int32), 1, dtype)
+    prepare = getattr(prog.fn, "prepare", None)
+    if prepare is not None:         # through the trace cache
+        prepare(*args)
+    else:                           # a plain jit (the trace cache is off)
+        prog.fn.lower(*args).compile()
+
+
+class PreparedProgram:
+    """prepare_program in a background thread, so that compiling (or loading) the chunk
+    program overlaps what a sweep does before its first chunk: the rate program's own compile
+    and the sweep-wide substep choice (measured: docs/performance.md, "The main job,
+    measured"). XLA compiles one program on about one core, so on two cores the two compiles
+    take the time of the longer one.
+
+    ``wait()`` returns when it is done. A failure there is only logged: the first chunk's
+    call then traces and compiles the program again in the calling thread and raises the
+    error where it always did. The thread is a daemon: a sweep stopped before its first chunk
+    (a signal, a store error) does not wait for it."""
+
+    def __init__(self, prog: ChunkProgram, n_axes: int, dtype):
+        import threading
+        self._error = None
+        self._thread = threading.Thread(target=self._run, args=(prog, n_axes, dtype),
+                                        name="jaxsync-prepare", daemon=True)
+        self._thread.start()
+
+    def _run(self, prog, n_axes, dtype):
+        try:
+            prepare_program(prog, n_axes, dtype)
+        except BaseException as exc:  # noqa: BLE001  (re-raised by the first chunk's call)
+            self._error = exc
+
+    def wait(self) -> None:
+        self._thread.join()
+        if self._error is not None:
+            log.info("chunk program not prepared in the background (%s: %s); the first chunk "
+                     "compiles it", type(self._error).__name__, self._error)
 
 
 def _rates(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, dtype) -> np.ndarray:
@@ -640,11 +690,18 @@ def _run_sweep(cfg, out_dir: Path, *, stop, mh_state, argv=(), chunk_size=None,
     C = int(chunk_size or cfg.engine.chunk_size)
     prog = make_chunk_program(built, pattern, paths, cfg.initial, root_key, rho_fric, C, devices,
                               identity=S.sweep_fingerprint(cfg))
-    substeps = sweep_inputs(cfg, built, prog)[4]
     n_proc, proc = jax.process_count(), jax.process_index()
     worker = n_proc > 1 and proc > 0
+    # The chunk program compiles (or loads) while the rate program does the same and the
+    # substeps are chosen; not in a multi-process run (each process compiles in step with the
+    # others) and not for a folder whose sweep is finished (nothing to compute).
+    prepared = (PreparedProgram(prog, len(paths), built.dtype)
+                if n_proc == 1 and not (out_dir / "results.nc").exists() else None)
+    substeps = sweep_inputs(cfg, built, prog)[4]
     store = _open_store(cfg, built, prog, C, substeps, out_dir, argv, overwrite, worker,
                         n_proc, mh_state)
+    if prepared is not None:
+        prepared.wait()
     try:
         computed, peer, progress = _compute_pending(cfg, built, prog, store, C, paths, substeps,
                                                     stop, n_proc, proc, stream)

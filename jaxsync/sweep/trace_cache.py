@@ -77,6 +77,19 @@ class _Cached:
             self._treedef = treedef
         return self._call(*leaves)
 
+    def prepare(self, *args) -> None:
+        """Trace (or load) and compile the program for arguments like ``args`` without running
+        it. A later call with arguments of the same structure, shapes, dtypes and shardings
+        runs that executable at once (jax keeps the executable of ``jit(...).lower(...)
+        .compile()`` for the jit's own calls), so a sweep can compile its chunk program in a
+        thread while it does other work (jaxsync.sweep.engine.PreparedProgram)."""
+        import jax
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        if self._call is None or treedef != self._treedef:
+            self._call = self._load_or_export(leaves, treedef)
+            self._treedef = treedef
+        self._call.lower(*leaves).compile()
+
     def _load_or_export(self, leaves, treedef):
         import jax
         from jax import export
