@@ -28,8 +28,12 @@ __all__ = ["CACHE_ENV", "DEVICES_ENV", "LOOP_FLAGS", "default_cache_dir", "defau
 CACHE_ENV = "JAXSYNC_CACHE_DIR"
 #: Environment variable giving the number of CPU host devices (default: one per core).
 DEVICES_ENV = "JAXSYNC_DEVICES"
-#: Compiles faster than this many seconds are not written to the persistent cache.
-CACHE_MIN_COMPILE_S = 0.5
+#: Compiles faster than this many seconds are not written to the persistent cache. 0: every
+#: program is kept, the small ones too. A sweep's start-up runs some 30 small programs (a
+#: few ms to 0.7 s of compile each: the builder's eager operations, the initial conditions,
+#: the per-gain Theorem 3 table); read back they cost milliseconds, and the warm main job
+#: took 1-2.5 s less, four pairs alternated (docs/performance.md, "The main job, measured").
+CACHE_MIN_COMPILE_S = 0.0
 
 
 def default_cache_dir() -> str:
