@@ -45,3 +45,34 @@ def test_the_command_line_sets_them_before_any_command_loads_jax():
     assert p.returncode == 0, p.stderr[-2000:]
     rc, _, flags = p.stdout.strip().splitlines()[-1].split(" ", 2)
     assert rc != "0" and flags.split() == list(LOOP_FLAGS)
+
+
+def _exit_now_script(compute: bool) -> subprocess.CompletedProcess:
+    code = ("import atexit, sys\n"
+            "import jax, jax.numpy as jnp\n"
+            "from jaxsync import cli\n"
+            + ("jnp.ones(3).block_until_ready()\n" if compute else "")
+            + "atexit.register(lambda: print('ATEXIT RAN'))\n"
+            "print('written before the exit', end='')\n"   # no newline: still in the pipe's buffer
+            "sys.stderr.write('err line')\n"
+            "cli._exit_now(3)\n"
+            "print(' and returned')\n")
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_a_finished_process_exits_without_teardown_and_loses_no_output():
+    """cli._exit_now (docs/performance.md, "The main job, measured"): once jax has started a
+    backend, the process leaves with the given code through os._exit, the interpreter's exit
+    hooks (jax's executable teardown among them) do not run, and what was printed but still
+    buffered on a pipe arrives."""
+    p = _exit_now_script(compute=True)
+    assert p.returncode == 3
+    assert p.stdout == "written before the exit"        # flushed; atexit skipped; no return
+    assert p.stderr.endswith("err line")
+
+
+def test_without_a_backend_the_process_exits_the_ordinary_way():
+    p = _exit_now_script(compute=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout == "written before the exit and returned\nATEXIT RAN\n"
