@@ -76,3 +76,22 @@ def test_without_a_backend_the_process_exits_the_ordinary_way():
     p = _exit_now_script(compute=False)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout == "written before the exit and returned\nATEXIT RAN\n"
+
+
+def test_a_chunk_program_built_without_the_loop_options_says_so(monkeypatch, caplog):
+    """A library user who builds chunk programs in a process without jaxsync's loop options
+    gets one warning (the results would differ at round-off from the command line's); the
+    tests' own process (conftest sets the options) and a user's own setting get none."""
+    import logging
+
+    from jaxsync.sweep import engine as E
+    monkeypatch.setattr(E, "_WARNED_LOOP_FLAGS", [])
+    assert E.warn_without_loop_flags() is False                 # this process has them
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    with caplog.at_level(logging.WARNING, logger=E.log.name):
+        assert E.warn_without_loop_flags() is True
+        assert E.warn_without_loop_flags() is False             # once per process
+    assert "jaxsync.runtime.use_loop_flags()" in caplog.text
+    monkeypatch.setattr(E, "_WARNED_LOOP_FLAGS", [])
+    monkeypatch.setenv("XLA_FLAGS", "--xla_disable_hlo_passes=algsimp")   # the user's choice
+    assert E.warn_without_loop_flags() is False

@@ -229,6 +229,29 @@ def padded_batch(chunk_size: int, n_devices: int, block: int) -> int:
     return -(-per_device // block) * block * n_devices
 
 
+_WARNED_LOOP_FLAGS = []
+
+
+def warn_without_loop_flags() -> bool:
+    """Warn once per process when XLA_FLAGS holds none of jaxsync's loop options
+    (jaxsync.runtime.LOOP_FLAGS): the process then compiles the chunk programs with XLA's
+    defaults, which run slower and round differently from every jaxsync entry point (the
+    command line, the scripts, the tests). A library user who builds chunk programs without
+    ``jaxsync.runtime.use_loop_flags()`` before importing jax gets this line, not silently
+    different bits. A user's own setting of either option is their choice: no warning.
+    Returns whether it warned."""
+    from ..runtime import LOOP_FLAG_KEYS
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _WARNED_LOOP_FLAGS or any(k in flags for k in LOOP_FLAG_KEYS):
+        return False
+    _WARNED_LOOP_FLAGS.append(True)
+    log.warning("XLA_FLAGS has none of jaxsync's XLA loop options: this process compiles with "
+                "XLA's defaults, slower and rounding differently from the jaxsync command "
+                "line; call jaxsync.runtime.use_loop_flags() before jax is imported "
+                "(docs/performance.md, \"XLA's small-loop threshold\")")
+    return True
+
+
 def _shard_program(element, rate, consts, chunk_size: int, devices=None,
                    block: int = 8, identity: str | None = None) -> ChunkProgram:
     """jit(shard_map(vmap(element))) with element(vals, index, substeps, consts): vals and
@@ -247,6 +270,7 @@ def _shard_program(element, rate, consts, chunk_size: int, devices=None,
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+    warn_without_loop_flags()
     devices = list(devices) if devices is not None else jax.local_devices()
     nd = len(devices)
     # Shards must be equal, and each a multiple of ``block`` rows (see ROW_BLOCK_BYTES): a
