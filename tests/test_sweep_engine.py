@@ -734,8 +734,13 @@ def test_c3_kill9_twice_then_resume_bitwise(kill_ref, tmp_path):
         p = subprocess.Popen(sub_cmd(out), env=sub_env(1), cwd=ROOT, stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True)
         try:
+            # A random moment inside the chunk after the next one: a fraction of the measured
+            # chunk period (a fixed delay outlasted all the remaining chunks on a fast machine,
+            # whose 7-row chunks take ~27 ms), so on any machine chunks remain when it lands.
             assert wait_for_new_chunk(p, out, n0), p.communicate()[1][-2000:]
-            time.sleep(rng.uniform(0.0, 0.25))     # a random moment after a new chunk
+            t1 = time.monotonic()
+            assert wait_for_new_chunk(p, out, n0 + 1), p.communicate()[1][-2000:]
+            time.sleep(rng.uniform(0.0, 0.9 * (time.monotonic() - t1)))
             p.kill()
         finally:
             p.communicate(timeout=60)
