@@ -84,20 +84,20 @@ def test_off_switches_return_the_program_itself(cache_dir, monkeypatch):
 def test_prepare_in_a_thread_compiles_once_and_the_call_reuses_it(cache_dir, caplog,
                                                                   through_cache, monkeypatch):
     """The sweep compiles its chunk program in a background thread (engine.PreparedProgram,
-    via prepare): the later call in the main thread must run that executable (no second
+    via trace_cache.prepare, through the cache or as a plain jit): the later call in the main thread must run that executable (no second
     compile) and give bitwise the results of the plain program."""
     import threading
     direct = _bits(_program()(*_args()))
     if not through_cache:
         monkeypatch.setenv(T.NO_TRACE_CACHE_ENV, "1")
     c = T.cached(_program(), "sweep-A", "chunk")
-    prepare = c.prepare if through_cache else (lambda *a: c.lower(*a).compile())
+    assert isinstance(c, T._Cached) == through_cache
     args = _args()
     old = jax.config.jax_log_compiles
     jax.config.update("jax_log_compiles", True)
     try:
         with caplog.at_level(logging.WARNING, logger="jax._src.dispatch"):
-            t = threading.Thread(target=prepare, args=args)
+            t = threading.Thread(target=T.prepare, args=(c, *args))
             t.start()
             t.join()
             n_prepared = caplog.text.count("Finished XLA compilation")

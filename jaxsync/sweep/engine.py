@@ -318,13 +318,9 @@ def _call(prog: ChunkProgram, vals: np.ndarray, c: np.ndarray, substeps: int, dt
 def prepare_program(prog: ChunkProgram, n_axes: int, dtype) -> None:
     """Trace (or load) and compile the chunk program for its one batch shape without running
     it: the first chunk then starts at once (see PreparedProgram)."""
+    from .trace_cache import prepare
     C = prog.chunk_size
-    args = _call_args(prog, np.zeros((C, n_axes)), np.zeros(C, np.int32), 1, dtype)
-    prepare = getattr(prog.fn, "prepare", None)
-    if prepare is not None:         # through the trace cache
-        prepare(*args)
-    else:                           # a plain jit (the trace cache is off)
-        prog.fn.lower(*args).compile()
+    prepare(prog.fn, *_call_args(prog, np.zeros((C, n_axes)), np.zeros(C, np.int32), 1, dtype))
 
 
 class PreparedProgram:

@@ -27,7 +27,7 @@ import logging
 import os
 from pathlib import Path
 
-__all__ = ["NO_TRACE_CACHE_ENV", "trace_cache_dir", "cached"]
+__all__ = ["NO_TRACE_CACHE_ENV", "trace_cache_dir", "cached", "prepare"]
 
 log = logging.getLogger(__name__)
 
@@ -70,12 +70,18 @@ class _Cached:
         self.hit = None
 
     def __call__(self, *args):
+        leaves, call = self._program(args)
+        return call(*leaves)
+
+    def _program(self, args):
+        """(flat leaves of ``args``, the jitted program for their structure): loaded or
+        exported once per tree structure."""
         import jax
         leaves, treedef = jax.tree_util.tree_flatten(args)
         if self._call is None or treedef != self._treedef:
             self._call = self._load_or_export(leaves, treedef)
             self._treedef = treedef
-        return self._call(*leaves)
+        return leaves, self._call
 
     def prepare(self, *args) -> None:
         """Trace (or load) and compile the program for arguments like ``args`` without running
@@ -83,12 +89,8 @@ class _Cached:
         runs that executable at once (jax keeps the executable of ``jit(...).lower(...)
         .compile()`` for the jit's own calls), so a sweep can compile its chunk program in a
         thread while it does other work (jaxsync.sweep.engine.PreparedProgram)."""
-        import jax
-        leaves, treedef = jax.tree_util.tree_flatten(args)
-        if self._call is None or treedef != self._treedef:
-            self._call = self._load_or_export(leaves, treedef)
-            self._treedef = treedef
-        self._call.lower(*leaves).compile()
+        leaves, call = self._program(args)
+        call.lower(*leaves).compile()
 
     def _load_or_export(self, leaves, treedef):
         import jax
@@ -129,6 +131,15 @@ class _Cached:
             return call(*leaves)
         program.__name__ = program.__qualname__ = getattr(self.fn, "__name__", self.name)
         return jax.jit(program)
+
+
+def prepare(fn, *args) -> None:
+    """Compile ``fn`` (what :func:`cached` returned: a cached program or a plain jit) for
+    arguments like ``args`` without running it; see ``_Cached.prepare``."""
+    if isinstance(fn, _Cached):
+        fn.prepare(*args)
+    else:
+        fn.lower(*args).compile()
 
 
 def cached(fn, identity: str | None, name: str):
