@@ -850,6 +850,8 @@ def _exit_now(code: int) -> None:
     except Exception:   # noqa: BLE001  (jax internals moved: exit the ordinary way)
         return
     import logging
+    from .runtime import remove_partial_files
+    remove_partial_files()   # a daemon thread's write to the trace cache, cut short
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
         try:

@@ -15,14 +15,13 @@ from __future__ import annotations
 import math
 import os
 import sys
-import tempfile
 import threading
 from pathlib import Path
 
 
 __all__ = ["CACHE_ENV", "DEVICES_ENV", "LOOP_FLAGS", "default_cache_dir", "default_xla_flags",
            "with_loop_flags", "use_loop_flags", "setup_jax",
-           "fsync_dir", "current_umask", "atomic_write", "json_float", "json_safe"]
+           "fsync_dir", "current_umask", "atomic_write", "remove_partial_files", "json_float", "json_safe"]
 
 #: Environment variable naming the persistent compilation cache folder.
 CACHE_ENV = "JAXSYNC_CACHE_DIR"
@@ -135,27 +134,82 @@ def current_umask() -> int:
     return mask
 
 
+#: Temp files of the :func:`atomic_write` calls in progress (paths as str), registered before
+#: the file is created and dropped after its rename or removal, so that
+#: :func:`remove_partial_files` can delete them when the process is stopped in the middle of a
+#: write (a second SIGINT/SIGTERM ends a CLI run with ``os._exit``, which runs no ``finally``).
+_PARTIAL: set = set()
+#: Re-entrant: the signal handler that calls :func:`remove_partial_files` runs in the main
+#: thread, possibly while that thread is inside a ``with _PARTIAL_LOCK`` block.
+_PARTIAL_LOCK = threading.RLock()
+
+
+def _create_temp(path: Path):
+    """Create ``.<name>.<random>.tmp`` next to ``path`` for writing; returns (fd, temp path).
+    Mode 0666 masked by the umask, i.e. what a plain ``open(path, "w")`` gives (0644 under
+    umask 022; docs/reliability.md), not the 0600 of ``tempfile.mkstemp``."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        tmp = str(path.parent / f".{path.name}.{os.urandom(6).hex()}.tmp")
+        with _PARTIAL_LOCK:
+            _PARTIAL.add(tmp)           # before it exists: a stop in between leaves nothing
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            _forget(tmp)
+        except BaseException:
+            _forget(tmp)
+            raise
+    raise FileExistsError(f"no free temp file name next to {path}")
+
+
+def _forget(tmp: str) -> None:
+    with _PARTIAL_LOCK:
+        _PARTIAL.discard(tmp)
+
+
+def remove_partial_files() -> int:
+    """Delete the temp files of the :func:`atomic_write` calls in progress, in any thread; for
+    a process that is about to ``os._exit`` (their targets keep their old content). Returns
+    how many were deleted. Never raises."""
+    n = 0
+    try:
+        if not _PARTIAL_LOCK.acquire(timeout=1.0):   # another thread holds it for microseconds
+            return 0
+        try:
+            paths = list(_PARTIAL)
+            _PARTIAL.clear()
+        finally:
+            _PARTIAL_LOCK.release()
+        for tmp in paths:
+            try:
+                os.unlink(tmp)
+                n += 1
+            except OSError:             # not created yet, or already renamed
+                pass
+    except BaseException:               # a process on its way out: nothing may stop it
+        pass
+    return n
+
+
 def atomic_write(path, data) -> None:
     """Write ``data`` to ``path`` so that ``path`` is either its old content or the whole new
     one, also after a crash: a temp file in the same folder (named ``.<name>.<random>.tmp``),
     flush, fsync, ``os.replace``, fsync the folder. ``data`` is bytes, a str (written as
     UTF-8), or a callable ``write(fh)`` that writes to the open binary file. On an error the
     temp file is removed and the error re-raised; an existing ``path`` is then untouched. The
-    folder must exist.
+    folder must exist. A process stopped at once in the middle (``os._exit`` after a second
+    signal) removes the temp file first (:func:`remove_partial_files`); after a kill -9 it
+    stays, and the sweep store deletes it when it next opens the folder.
 
     The file gets the mode a plain ``open(path, "w")`` would give it, 0666 masked by the
-    process umask (0644 under umask 022; docs/reliability.md): ``tempfile.mkstemp`` creates
-    0600, so the temp file is chmod-ed before the rename."""
+    process umask (0644 under umask 022; docs/reliability.md)."""
     path = Path(path)
     if isinstance(data, str):
         data = data.encode("utf-8")
     tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            os.fchmod(fd, 0o666 & ~current_umask())
-        except (OSError, AttributeError):   # no fchmod (Windows) or a filesystem without modes
-            pass
+        fd, tmp = _create_temp(path)
         with os.fdopen(fd, "wb") as fh:
             if callable(data):
                 data(fh)
@@ -164,6 +218,7 @@ def atomic_write(path, data) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        _forget(tmp)
         tmp = None
         fsync_dir(path.parent)
     finally:
@@ -172,6 +227,7 @@ def atomic_write(path, data) -> None:
                 os.unlink(tmp)
             except OSError:
                 pass
+            _forget(tmp)
 
 
 # --------------------------------------------------------------------------- JSON numbers

@@ -11,7 +11,6 @@ import random
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -537,16 +536,17 @@ def test_readonly_mid_run_is_exit_3(tmp_path, monkeypatch):
     out = tmp_path / "out"
     s = make(out, 8).open(YAML, CFG, PROV)
     s.write_chunk(0, toy(np.arange(8)))
-    real = tempfile.mkstemp
+    import jaxsync.runtime as runtime
+    real = runtime._create_temp
 
-    def ro_mkstemp(*a, **kw):
-        raise OSError(errno.EROFS, os.strerror(errno.EROFS), kw.get("dir"))
-    monkeypatch.setattr(tempfile, "mkstemp", ro_mkstemp)
+    def ro_create(path):       # the temp file of an atomic write cannot be created
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path.parent))
+    monkeypatch.setattr(runtime, "_create_temp", ro_create)
     with pytest.raises(StoreError) as ei:
         s.write_chunk(8, toy(np.arange(8, 16)))
     assert ei.value.exit_code == 3 and "cannot write chunk 1 (runs 8..16)" in str(ei.value)
     assert "Read-only file system" in str(ei.value)
-    monkeypatch.setattr(tempfile, "mkstemp", real)
+    monkeypatch.setattr(runtime, "_create_temp", real)
     s.close()
     assert run(out, 8) == 7
     assert_bitwise(load(out), expected())
@@ -732,6 +732,50 @@ def test_non_graceful_mode_stops_at_the_first_signal():
         assert ei.value.code == 143 and signals.received() == signal.SIGTERM
     finally:
         signals.uninstall()
+
+
+_HARD_STOP_IN_A_WRITE = """
+import os, signal, sys, threading, time
+from pathlib import Path
+from jaxsync.runtime import atomic_write
+from jaxsync.sweep.store import signals
+signals.install()
+signals.set_hard_stop(lambda s: "stopped at once")
+folder, in_thread = Path(sys.argv[1]), sys.argv[2] == "thread"
+(folder / "old.bin").write_bytes(b"old")
+inside = threading.Event()
+def write(fh):                      # the write is cut short halfway
+    fh.write(b"half")
+    inside.set()
+    if in_thread:
+        time.sleep(30)
+    else:                           # the handler runs between two bytecodes, here
+        os.kill(os.getpid(), signal.SIGTERM); os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(30)
+if in_thread:                       # a chunk written by another thread, the main one signalled
+    threading.Thread(target=atomic_write, args=(folder / "old.bin", write), daemon=True).start()
+    inside.wait(10)
+    os.kill(os.getpid(), signal.SIGTERM); os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(30)
+else:
+    atomic_write(folder / "old.bin", write)
+print("not stopped")
+"""
+
+
+@pytest.mark.parametrize("where", ["main", "thread"])
+def test_a_stop_at_once_inside_a_write_leaves_no_temp_file(tmp_path, where):
+    """A second signal ends a CLI run with os._exit, which runs no ``finally``: the temp file
+    of a write in progress (a chunk, the provenance) was left in the output folder. Now the
+    hard stop deletes it first, whether the write is in the main thread (where the handler
+    runs, between two bytecodes of the write) or another; the target keeps its old content."""
+    r = subprocess.run([sys.executable, "-c", _HARD_STOP_IN_A_WRITE, str(tmp_path), where],
+                       capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, PYTHONPATH=str(Path(STORE_PY).parents[3])))
+    assert r.returncode == 143 and r.stderr.strip() == "stopped at once", r.stderr[-2000:]
+    assert r.stdout == ""
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["old.bin"]
+    assert (tmp_path / "old.bin").read_bytes() == b"old"
 
 
 def test_store_package_imports_without_numpy():

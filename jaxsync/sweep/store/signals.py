@@ -83,8 +83,12 @@ def _exit_now(signum: int) -> None:
     instead can land in a garbage-collection or weakref callback, where Python prints the
     exception as "Exception ignored" and the run goes on. Nothing is lost by the hard exit:
     chunk files are written atomically and verified on resume, the lock is released by the
-    kernel, a torn manifest line is ignored (the store's kill -9 guarantees)."""
+    kernel, a torn manifest line is ignored (the store's kill -9 guarantees), and the temp
+    file of a write cut short is deleted first (a chunk or provenance file being written when
+    the signal came: the folder is left as a finished chunk leaves it)."""
     try:
+        from ...runtime import remove_partial_files
+        remove_partial_files()
         line = _STATE.hard_stop(signum)
         os.write(2, (line.rstrip("\n") + "\n").encode("utf-8", "replace"))
     finally:
