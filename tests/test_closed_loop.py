@@ -222,19 +222,26 @@ def _final(tr):
     return np.asarray(jax.flatten_util.ravel_pytree(y)[0])
 
 
+#: output steps of the two DOP853 comparisons: both run ONE compiled program (n_steps and
+#: record_every are static, the substeps and dt are traced), the step size set by the substeps
+N_OUT = 80
+
+
 def test_rk4_order_against_dop853():
-    """B3: error at T = 1 s versus dt = 2^-k, k = 6..10: log-log slope 4 +- 0.5."""
+    """B3: error at T = 1 s versus h = T / (80 * 2^j), j = 0..4 (12.5 ms to 0.78 ms): log-log
+    slope 4 +- 0.5."""
     prob, g = H.problem(), H.gains(mu1=20.0, mu2=300.0, k=1.0)
     y0 = H.state(z0=Z0)
     T = 1.0
     ref = _reference(prob, g, y0, T)
     errs, hs = [], []
-    for k in range(6, 11):
-        n = 2**k
+    for j in range(5):
+        s = 2**j
         # one record at the end only: record_every = n_steps
-        _, tr = simulate_jit(prob, g, y0, T / n, H.THR, n_steps=n, substeps=1, record_every=n)
+        _, tr = simulate_jit(prob, g, y0, T / N_OUT, H.THR, n_steps=N_OUT, substeps=s,
+                             record_every=N_OUT)
         errs.append(np.linalg.norm(_final(tr) - ref))
-        hs.append(T / n)
+        hs.append(T / (N_OUT * s))
     slope = linregress(np.log(hs), np.log(errs)).slope
     assert 3.5 <= slope <= 4.5, (slope, errs)
 
@@ -244,7 +251,9 @@ def test_rk4_matches_dop853_over_5s():
     with bound-satisfying gains (mu1 = 50.25, mu2 = 6700) and h = 0.25 ms."""
     prob, g = H.problem(), H.gains(k=1.0)
     y0 = H.state(z0=Z0)
-    ref = _reference(prob, g, y0, 5.0)
-    _, tr = simulate_jit(prob, g, y0, 1e-3, H.THR, n_steps=5000, substeps=4, record_every=5000)
+    T = 5.0
+    ref = _reference(prob, g, y0, T)
+    _, tr = simulate_jit(prob, g, y0, T / N_OUT, H.THR, n_steps=N_OUT, substeps=250,
+                         record_every=N_OUT)      # h = 5 / (80 * 250) = 0.25 ms
     rel = np.linalg.norm(_final(tr) - ref) / np.linalg.norm(ref)
     assert rel < 1e-8, rel

@@ -1,6 +1,7 @@
 """The optimisation core (jaxsync/optimize: params, objective, gradients; docs/gradients.md):
-forward- and reverse-mode gradients against central finite differences and jax's check_grads,
-forward == reverse, NaN safety of a batch with a diverging run, the parametrisation's
+forward- and reverse-mode gradients against central finite differences (per free parameter:
+for a scalar loss that is the whole derivative, so jax's check_grads along random directions
+would add a compile of its own jvp and vjp programs and nothing else), forward == reverse, NaN safety of a batch with a diverging run, the parametrisation's
 admissibility, and that checkpointing bounds the reverse pass's memory.
 
 Problems: configs/pelican_pair.yaml, 0.2 s at dt = 1 ms (200 output steps); the continuous
@@ -17,7 +18,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.test_util import check_grads
 
 from jaxsync.build import build
 from jaxsync.config import load_run_config
@@ -114,16 +114,6 @@ def test_gradients_match_central_differences(loop, request):
     assert _close(g_f, g_fd, FD_RTOL), (g_f, g_fd)
     assert _close(g_r, g_fd, FD_RTOL), (g_r, g_fd)
     assert _close(g_f, g_r, FWD_REV_RTOL), (g_f, g_r)
-
-
-@pytest.mark.slow
-def test_check_grads_continuous(cont):
-    """jax.test_util.check_grads (fwd and rev, order 1) on the continuous loop's loss:
-    jvp/vjp along random directions against its own finite differences (eps 1e-4,
-    tolerance 1e-5)."""
-    f = jax.jit(lambda u: cont["loss"](u, cont["batch"])[0])
-    check_grads(f, (cont["u0"],), order=1, modes=("fwd", "rev"), atol=FD_RTOL, rtol=FD_RTOL,
-                eps=DU)
 
 
 @pytest.mark.slow
@@ -227,17 +217,18 @@ def test_auto_mode_and_block_default():
 
 @pytest.mark.slow
 def test_checkpointing_bounds_reverse_memory(cont):
-    """The compiled reverse pass with sqrt(n) checkpoint blocks needs less temporary memory
-    than without checkpointing (block 0), over 1000 output steps (temp size from XLA's
-    memory_analysis), and gives the same gradient to FWD_REV_RTOL."""
+    """The compiled reverse pass with sqrt(n) checkpoint blocks (the default, the module's
+    program) needs less temporary memory than without checkpointing (block 0), over the
+    module's 200 output steps (temp size from XLA's memory_analysis), and gives the same
+    gradient to FWD_REV_RTOL."""
     b, par = cont["built"], cont["par"]
-    n = 1000
+    plain = jax.jit(value_and_grad(make_loss(b, par, WEIGHTS, n_steps=b.n_steps, block=0),
+                                   "reverse"))
     sizes, grads = {}, {}
-    for block in (0, None):
-        loss = make_loss(b, par, WEIGHTS, n_steps=n, block=block)
-        f = jax.jit(value_and_grad(loss, "reverse"))
+    for block, f in ((0, plain), (None, cont["rev"])):   # cont["rev"]: compiled already
         comp = f.lower(cont["u0"], cont["batch"]).compile()
         sizes[block] = comp.memory_analysis().temp_size_in_bytes
         grads[block] = np.asarray(comp(cont["u0"], cont["batch"])[1])
+    assert default_block(b.n_steps) < b.n_steps
     assert sizes[None] * 5 < sizes[0], sizes
     assert _close(grads[None], grads[0], FWD_REV_RTOL)
