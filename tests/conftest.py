@@ -85,15 +85,14 @@ def pytest_collection_modifyitems(config, items):
         if (item.path.name in SLOW_MODULES or base in SLOW_TESTS or item.nodeid in SLOW_TESTS
                 or any(s in param for s in SLOW_PARAMS)):
             item.add_marker(pytest.mark.slow)
-    _long_first(items)
 
 
 # ------------------------------------------------------------------- parallel workers
 #: Worker processes of pytest-xdist (``-n auto`` in pyproject.toml): one per core, at most
 #: this many. The suite is bound by XLA compiles and Python tracing, about one core's work
 #: at a time (CPU use of a serial run on 2 cores: 124 %, measured), so a second worker uses
-#: the idle core; each worker holds its own compiled programs (2-3 GB resident at the peak),
-#: hence the cap. JAXSYNC_TEST_WORKERS overrides it; ``-n 0`` runs in this process.
+#: the idle core. Each worker holds its own compiled programs: the largest resident size of
+#: one process was 4.0-5.0 GB with 2 workers (6.2 GB serial), hence the cap. JAXSYNC_TEST_WORKERS overrides it; ``-n 0`` runs in this process.
 MAX_WORKERS = 4
 
 
@@ -104,15 +103,3 @@ def pytest_xdist_auto_num_workers(config):
     return max(1, min(MAX_WORKERS, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                       else os.cpu_count() or 1))
 
-
-#: Modules sent to the workers first (loadfile hands out whole files in collection order):
-#: the longest ones, from a serial run's --durations, so that no long file starts last and
-#: runs alone at the end.
-LONG_MODULES = ("test_optimize_core.py", "test_sweep_engine.py", "test_optimize.py",
-                "test_backend.py", "test_closed_loop.py", "test_cli_run.py", "test_urdf.py",
-                "test_sampled.py")
-
-
-def _long_first(items):
-    rank = {name: i for i, name in enumerate(LONG_MODULES)}
-    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))   # stable: order kept within
