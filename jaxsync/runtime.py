@@ -21,7 +21,8 @@ from pathlib import Path
 
 __all__ = ["CACHE_ENV", "DEVICES_ENV", "LOOP_FLAGS", "default_cache_dir", "default_xla_flags",
            "with_loop_flags", "use_loop_flags", "setup_jax",
-           "fsync_dir", "current_umask", "atomic_write", "remove_partial_files", "json_float", "json_safe"]
+           "fsync_dir", "current_umask", "atomic_write", "remove_partial_files", "json_float",
+           "json_safe"]
 
 #: Environment variable naming the persistent compilation cache folder.
 CACHE_ENV = "JAXSYNC_CACHE_DIR"
