@@ -92,7 +92,8 @@ def pytest_collection_modifyitems(config, items):
 #: this many. The suite is bound by XLA compiles and Python tracing, about one core's work
 #: at a time (CPU use of a serial run on 2 cores: 124 %, measured), so a second worker uses
 #: the idle core. Each worker holds its own compiled programs: the largest resident size of
-#: one process was 4.0-5.0 GB with 2 workers (6.2 GB serial), hence the cap. JAXSYNC_TEST_WORKERS overrides it; ``-n 0`` runs in this process.
+#: one process was 4.0-5.0 GB with 2 workers (6.2 GB serial), hence the cap.
+#: JAXSYNC_TEST_WORKERS overrides it; ``-n 0`` runs in this process.
 MAX_WORKERS = 4
 
 

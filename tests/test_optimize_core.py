@@ -1,8 +1,8 @@
 """The optimisation core (jaxsync/optimize: params, objective, gradients; docs/gradients.md):
 forward- and reverse-mode gradients against central finite differences (per free parameter:
 for a scalar loss that is the whole derivative, so jax's check_grads along random directions
-would add a compile of its own jvp and vjp programs and nothing else), forward == reverse, NaN safety of a batch with a diverging run, the parametrisation's
-admissibility, and that checkpointing bounds the reverse pass's memory.
+would add a compile of its own jvp and vjp programs and nothing else), forward == reverse,
+NaN safety of a batch with a diverging run, the parametrisation's admissibility, and that checkpointing bounds the reverse pass's memory.
 
 Problems: configs/pelican_pair.yaml, 0.2 s at dt = 1 ms (200 output steps); the continuous
 loop without friction (one RK4 step per dt) and the sampled loop at Ts = 1 ms with friction
