@@ -21,7 +21,7 @@ from pathlib import Path
 
 __all__ = ["CACHE_ENV", "DEVICES_ENV", "LOOP_FLAGS", "default_cache_dir", "default_xla_flags",
            "with_loop_flags", "use_loop_flags", "setup_jax",
-           "fsync_dir", "current_umask", "atomic_write", "remove_partial_files", "json_float",
+           "fsync_dir", "atomic_write", "remove_partial_files", "json_float",
            "json_safe"]
 
 #: Environment variable naming the persistent compilation cache folder.
@@ -113,26 +113,6 @@ def fsync_dir(path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
-_UMASK_LOCK = threading.Lock()
-
-
-def current_umask() -> int:
-    """The process umask, read without changing it where the system allows (Linux: the
-    ``Umask:`` line of /proc/self/status, kernel 4.7 and later). Elsewhere ``os.umask`` is set
-    and restored at once, under a lock so jaxsync's own threads never see the interim value."""
-    try:
-        with open("/proc/self/status", "rb") as fh:
-            for line in fh:
-                if line.startswith(b"Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    with _UMASK_LOCK:
-        mask = os.umask(0o077)
-        os.umask(mask)
-    return mask
 
 
 #: Temp files of the :func:`atomic_write` calls in progress (paths as str), registered before
