@@ -104,6 +104,6 @@ def pytest_xdist_auto_num_workers(config):
             raise pytest.UsageError(f"JAXSYNC_TEST_WORKERS={env!r}: expected a number of "
                                     "workers (0 runs the tests in this process)")
         return int(env)
-    return max(1, min(MAX_WORKERS, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                      else os.cpu_count() or 1))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(MAX_WORKERS, cores or 1))
 
